@@ -1,0 +1,657 @@
+//! The paper's parametrized quantum circuit (PQC), simulated exactly on a state vector.
+//!
+//! n qubits in a line start in |0…0>. Each of the L layers is a variational block (RX, RY, RZ on
+//! every qubit, each with its own angle theta), a ring of CZ gates, and an encoding block (RX(x) on
+//! every qubit, x being the latent features of the layer before). A last variational block follows,
+//! and the outputs are the expectations <Z_i>. Rotations are R_P(a) = exp(-i a P / 2), as in cirq.
+//!
+//! [`Circuit::gates`] is the single description of the circuit: the simulator runs it, the text
+//! diagram draws it, the QASM export prints it and the browser draws it, so they cannot disagree.
+//!
+//! Gradients are exact, by the adjoint method: after the forward pass, the state |psi> and
+//! |lambda> = O|psi> (O = sum_i g_i Z_i for the upstream gradient g) are walked back through the
+//! inverse gates, and each rotation's derivative is Im <lambda| P |psi>. Memory is two state vectors
+//! per sample, time a small multiple of the forward pass. The parameter-shift rule, which is what
+//! quantum hardware would need, is here too as an independent check and as an option.
+//!
+//! Amplitudes are f64 and stored batch-innermost (`re[amplitude * batch + sample]`), so that every
+//! gate is a loop over samples the compiler vectorises. Qubit i is bit i of the basis-state index.
+
+use serde::Serialize;
+use std::f64::consts::FRAC_PI_2;
+
+/// Largest circuits offered: 12 qubits is a 4096-amplitude state per sample.
+pub const MAX_QUBITS: usize = 12;
+pub const MAX_LAYERS: usize = 16;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CircuitError {
+    #[error("qubits must be between 1 and {MAX_QUBITS}, got {0}")]
+    Qubits(usize),
+    #[error("layers must be between 1 and {MAX_LAYERS}, got {0}")]
+    Layers(usize),
+    #[error("{what} has length {got}, expected {expected}")]
+    Length { what: &'static str, expected: usize, got: usize },
+    #[error("{what}[{index}] is {value}, not a finite number")]
+    NotFinite { what: &'static str, index: usize, value: f64 },
+}
+
+/// The Pauli axis a rotation turns about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum Axis {
+    X,
+    Y,
+    Z,
+}
+
+/// Where a rotation takes its angle from: a trainable parameter or an encoded input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(tag = "source", content = "index", rename_all = "lowercase")]
+pub enum Angle {
+    Theta(usize),
+    Input(usize),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(tag = "gate", rename_all = "lowercase")]
+pub enum Gate {
+    Rotation { axis: Axis, qubit: usize, angle: Angle },
+    Cz { control: usize, target: usize },
+}
+
+impl Gate {
+    /// The lowest and highest qubit the gate touches (a CZ is drawn across the qubits between).
+    pub fn span(&self) -> (usize, usize) {
+        match *self {
+            Gate::Rotation { qubit, .. } => (qubit, qubit),
+            Gate::Cz { control, target } => (control.min(target), control.max(target)),
+        }
+    }
+}
+
+/// Expectations and full Jacobians of one sample, with the index conventions of
+/// `shared/testdata/pqc/README.md`: `theta[i][j] = d<Z_i>/d theta_j`, `inputs[i][k] = d<Z_i>/d x_k`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Jacobians {
+    pub expectations: Vec<f64>,
+    #[serde(rename = "jacobian_theta")]
+    pub theta: Vec<Vec<f64>>,
+    #[serde(rename = "jacobian_inputs")]
+    pub inputs: Vec<Vec<f64>>,
+}
+
+/// The circuit of given size. Cheap to build; holds no state of a simulation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Circuit {
+    qubits: usize,
+    layers: usize,
+    gates: Vec<Gate>,
+}
+
+/// Scratch memory of a simulation, kept between calls so the hot path does not allocate.
+#[derive(Debug, Default, Clone)]
+pub struct Workspace {
+    psi_re: Vec<f64>,
+    psi_im: Vec<f64>,
+    lambda_re: Vec<f64>,
+    lambda_im: Vec<f64>,
+    cos: Vec<f64>,
+    sin: Vec<f64>,
+    grad: Vec<f64>,
+}
+
+impl Circuit {
+    pub fn new(qubits: usize, layers: usize) -> Result<Self, CircuitError> {
+        if !(1..=MAX_QUBITS).contains(&qubits) {
+            return Err(CircuitError::Qubits(qubits));
+        }
+        if !(1..=MAX_LAYERS).contains(&layers) {
+            return Err(CircuitError::Layers(layers));
+        }
+        let n = qubits;
+        let mut gates = Vec::new();
+        let variational = |gates: &mut Vec<Gate>, block: usize| {
+            for qubit in 0..n {
+                for (g, axis) in [Axis::X, Axis::Y, Axis::Z].into_iter().enumerate() {
+                    let angle = Angle::Theta(block * 3 * n + 3 * qubit + g);
+                    gates.push(Gate::Rotation { axis, qubit, angle });
+                }
+            }
+        };
+        for layer in 0..layers {
+            variational(&mut gates, layer);
+            for q in 0..n.saturating_sub(1) {
+                gates.push(Gate::Cz { control: q, target: q + 1 });
+            }
+            if n > 2 {
+                gates.push(Gate::Cz { control: 0, target: n - 1 });
+            }
+            for qubit in 0..n {
+                gates.push(Gate::Rotation { axis: Axis::X, qubit, angle: Angle::Input(layer * n + qubit) });
+            }
+        }
+        variational(&mut gates, layers);
+        Ok(Self { qubits, layers, gates })
+    }
+
+    pub fn qubits(&self) -> usize {
+        self.qubits
+    }
+    pub fn layers(&self) -> usize {
+        self.layers
+    }
+    /// 3n(L+1) variational angles.
+    pub fn num_theta(&self) -> usize {
+        3 * self.qubits * (self.layers + 1)
+    }
+    /// nL encoded inputs per sample.
+    pub fn num_inputs(&self) -> usize {
+        self.qubits * self.layers
+    }
+    pub fn gates(&self) -> &[Gate] {
+        &self.gates
+    }
+    fn dim(&self) -> usize {
+        1 << self.qubits
+    }
+
+    /// Checks lengths and finiteness of one call's arguments, so that the simulation never
+    /// indexes out of bounds and never silently spreads a NaN.
+    fn check(&self, theta: &[f64], inputs: &[f64], batch: usize) -> Result<(), CircuitError> {
+        check_values("theta", theta, self.num_theta())?;
+        check_values("inputs", inputs, batch * self.num_inputs())
+    }
+
+    /// <Z_i> for every sample: `inputs` is `batch` rows of nL angles, `out` gets `batch` rows of n.
+    pub fn forward(
+        &self,
+        ws: &mut Workspace,
+        theta: &[f64],
+        inputs: &[f64],
+        batch: usize,
+        out: &mut [f64],
+    ) -> Result<(), CircuitError> {
+        self.check(theta, inputs, batch)?;
+        check_len("expectations", out.len(), batch * self.qubits)?;
+        self.run_forward(ws, theta, inputs, batch);
+        self.measure_z(ws, batch, out);
+        Ok(())
+    }
+
+    /// The vector-Jacobian product: given `grad_out` = dLoss/d<Z_i> (`batch` rows of n), writes
+    /// dLoss/d theta (summed over the batch) into `grad_theta` and dLoss/d x into `grad_inputs`
+    /// (`batch` rows of nL). Recomputes the forward pass itself.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward(
+        &self,
+        ws: &mut Workspace,
+        theta: &[f64],
+        inputs: &[f64],
+        batch: usize,
+        grad_out: &[f64],
+        grad_theta: &mut [f64],
+        grad_inputs: &mut [f64],
+    ) -> Result<(), CircuitError> {
+        self.check(theta, inputs, batch)?;
+        check_values("grad_out", grad_out, batch * self.qubits)?;
+        check_len("grad_theta", grad_theta.len(), self.num_theta())?;
+        check_len("grad_inputs", grad_inputs.len(), batch * self.num_inputs())?;
+        self.run_forward(ws, theta, inputs, batch);
+        self.apply_observable(ws, batch, grad_out);
+        grad_theta.fill(0.0);
+        let nl = self.num_inputs();
+        for gate in self.gates.iter().rev() {
+            if let Gate::Rotation { axis, qubit, angle } = *gate {
+                let grad = &mut ws.grad;
+                grad.resize(batch, 0.0);
+                pauli_overlap_im(axis, qubit, batch, &ws.psi_re, &ws.psi_im, &ws.lambda_re, &ws.lambda_im, grad);
+                match angle {
+                    Angle::Theta(j) => grad_theta[j] = grad.iter().sum(),
+                    Angle::Input(k) => {
+                        for (s, g) in grad.iter().enumerate() {
+                            grad_inputs[s * nl + k] = *g;
+                        }
+                    }
+                }
+            }
+            self.apply_gate(ws, gate, theta, inputs, batch, -1.0, true);
+        }
+        Ok(())
+    }
+
+    /// The same vector-Jacobian product by the two-term parameter-shift rule: every angle is
+    /// shifted by +-pi/2 and the circuit run again. Independent of [`Circuit::backward`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_parameter_shift(
+        &self,
+        ws: &mut Workspace,
+        theta: &[f64],
+        inputs: &[f64],
+        batch: usize,
+        grad_out: &[f64],
+        grad_theta: &mut [f64],
+        grad_inputs: &mut [f64],
+    ) -> Result<(), CircuitError> {
+        self.check(theta, inputs, batch)?;
+        check_values("grad_out", grad_out, batch * self.qubits)?;
+        check_len("grad_theta", grad_theta.len(), self.num_theta())?;
+        check_len("grad_inputs", grad_inputs.len(), batch * self.num_inputs())?;
+        let n = self.qubits;
+        let mut plus = vec![0.0; batch * n];
+        let mut minus = vec![0.0; batch * n];
+        // Weighted difference of the two shifted runs, per sample.
+        let shifted = |plus: &[f64], minus: &[f64], s: usize| -> f64 {
+            (0..n).map(|i| grad_out[s * n + i] * (plus[s * n + i] - minus[s * n + i]) / 2.0).sum()
+        };
+        let mut shifted_theta = theta.to_vec();
+        for j in 0..theta.len() {
+            shifted_theta[j] = theta[j] + FRAC_PI_2;
+            self.forward(ws, &shifted_theta, inputs, batch, &mut plus)?;
+            shifted_theta[j] = theta[j] - FRAC_PI_2;
+            self.forward(ws, &shifted_theta, inputs, batch, &mut minus)?;
+            shifted_theta[j] = theta[j];
+            grad_theta[j] = (0..batch).map(|s| shifted(&plus, &minus, s)).sum();
+        }
+        // Each input drives one gate of its own sample only, so shifting input k of every sample
+        // at once gives all samples' derivatives for k in two batched runs.
+        let nl = self.num_inputs();
+        let mut shifted_inputs = inputs.to_vec();
+        for k in 0..nl {
+            for (sign, out) in [(1.0, &mut plus), (-1.0, &mut minus)] {
+                for s in 0..batch {
+                    shifted_inputs[s * nl + k] = inputs[s * nl + k] + sign * FRAC_PI_2;
+                }
+                self.forward(ws, theta, &shifted_inputs, batch, out)?;
+            }
+            for s in 0..batch {
+                shifted_inputs[s * nl + k] = inputs[s * nl + k];
+                grad_inputs[s * nl + k] = shifted(&plus, &minus, s);
+            }
+        }
+        Ok(())
+    }
+
+    /// Expectations and both full Jacobians of one sample, by the adjoint method.
+    pub fn jacobians(&self, theta: &[f64], inputs: &[f64]) -> Result<Jacobians, CircuitError> {
+        self.jacobians_with(theta, inputs, Self::backward)
+    }
+
+    /// Expectations and both full Jacobians of one sample, by parameter shift.
+    pub fn jacobians_parameter_shift(&self, theta: &[f64], inputs: &[f64]) -> Result<Jacobians, CircuitError> {
+        self.jacobians_with(theta, inputs, Self::backward_parameter_shift)
+    }
+
+    fn jacobians_with(
+        &self,
+        theta: &[f64],
+        inputs: &[f64],
+        vjp: impl Fn(&Self, &mut Workspace, &[f64], &[f64], usize, &[f64], &mut [f64], &mut [f64]) -> Result<(), CircuitError>,
+    ) -> Result<Jacobians, CircuitError> {
+        let n = self.qubits;
+        let mut ws = Workspace::default();
+        let mut expectations = vec![0.0; n];
+        self.forward(&mut ws, theta, inputs, 1, &mut expectations)?;
+        let mut jac = Jacobians { expectations, theta: Vec::with_capacity(n), inputs: Vec::with_capacity(n) };
+        let mut unit = vec![0.0; n];
+        for i in 0..n {
+            unit.fill(0.0);
+            unit[i] = 1.0;
+            let mut row_theta = vec![0.0; self.num_theta()];
+            let mut row_inputs = vec![0.0; self.num_inputs()];
+            vjp(self, &mut ws, theta, inputs, 1, &unit, &mut row_theta, &mut row_inputs)?;
+            jac.theta.push(row_theta);
+            jac.inputs.push(row_inputs);
+        }
+        Ok(jac)
+    }
+
+    /// Each qubit's Bloch vector (<X_i>, <Y_i>, <Z_i>) after the circuit, for one sample.
+    pub fn bloch_vectors(&self, theta: &[f64], inputs: &[f64]) -> Result<Vec<[f64; 3]>, CircuitError> {
+        self.check(theta, inputs, 1)?;
+        let mut ws = Workspace::default();
+        self.run_forward(&mut ws, theta, inputs, 1);
+        let (re, im) = (&ws.psi_re, &ws.psi_im);
+        Ok((0..self.qubits)
+            .map(|q| {
+                let (mut x, mut y, mut z) = (0.0, 0.0, 0.0);
+                for_each_pair(self.dim(), q, |a0, a1| {
+                    // conj(psi0) psi1 = (r0 r1 + i0 i1) + i (r0 i1 - i0 r1)
+                    x += 2.0 * (re[a0] * re[a1] + im[a0] * im[a1]);
+                    y += 2.0 * (re[a0] * im[a1] - im[a0] * re[a1]);
+                    z += re[a0] * re[a0] + im[a0] * im[a0] - re[a1] * re[a1] - im[a1] * im[a1];
+                });
+                [x, y, z]
+            })
+            .collect())
+    }
+
+    /// The norm of every sample's state after the circuit (1 up to rounding): a simulator check.
+    pub fn state_norms(&self, theta: &[f64], inputs: &[f64], batch: usize) -> Result<Vec<f64>, CircuitError> {
+        self.check(theta, inputs, batch)?;
+        let mut ws = Workspace::default();
+        self.run_forward(&mut ws, theta, inputs, batch);
+        let mut norms = vec![0.0; batch];
+        for (k, (r, i)) in ws.psi_re.iter().zip(&ws.psi_im).enumerate() {
+            norms[k % batch] += r * r + i * i;
+        }
+        Ok(norms)
+    }
+
+    fn run_forward(&self, ws: &mut Workspace, theta: &[f64], inputs: &[f64], batch: usize) {
+        let size = self.dim() * batch;
+        for v in [&mut ws.psi_re, &mut ws.psi_im] {
+            v.clear();
+            v.resize(size, 0.0);
+        }
+        ws.psi_re[..batch].fill(1.0);
+        for gate in &self.gates {
+            self.apply_gate(ws, gate, theta, inputs, batch, 1.0, false);
+        }
+    }
+
+    /// Applies `gate` (direction +1) or its inverse (direction -1) to |psi>, and to |lambda> too
+    /// when `with_lambda`.
+    #[allow(clippy::too_many_arguments)]
+    fn apply_gate(
+        &self,
+        ws: &mut Workspace,
+        gate: &Gate,
+        theta: &[f64],
+        inputs: &[f64],
+        batch: usize,
+        direction: f64,
+        with_lambda: bool,
+    ) {
+        let dim = self.dim();
+        match *gate {
+            Gate::Cz { control, target } => {
+                let both = (1 << control) | (1 << target);
+                negate_where(both, batch, &mut ws.psi_re, &mut ws.psi_im);
+                if with_lambda {
+                    negate_where(both, batch, &mut ws.lambda_re, &mut ws.lambda_im);
+                }
+            }
+            Gate::Rotation { axis, qubit, angle } => {
+                ws.cos.resize(batch, 0.0);
+                ws.sin.resize(batch, 0.0);
+                let nl = self.num_inputs();
+                for s in 0..batch {
+                    let a = match angle {
+                        Angle::Theta(j) => theta[j],
+                        Angle::Input(k) => inputs[s * nl + k],
+                    };
+                    let half = 0.5 * a;
+                    ws.cos[s] = half.cos();
+                    ws.sin[s] = direction * half.sin();
+                }
+                rotate(axis, qubit, dim, batch, &ws.cos, &ws.sin, &mut ws.psi_re, &mut ws.psi_im);
+                if with_lambda {
+                    rotate(axis, qubit, dim, batch, &ws.cos, &ws.sin, &mut ws.lambda_re, &mut ws.lambda_im);
+                }
+            }
+        }
+    }
+
+    fn measure_z(&self, ws: &Workspace, batch: usize, out: &mut [f64]) {
+        let n = self.qubits;
+        out.fill(0.0);
+        for a in 0..self.dim() {
+            let (re, im) = (&ws.psi_re[a * batch..(a + 1) * batch], &ws.psi_im[a * batch..(a + 1) * batch]);
+            for s in 0..batch {
+                let p = re[s] * re[s] + im[s] * im[s];
+                for i in 0..n {
+                    out[s * n + i] += if a >> i & 1 == 0 { p } else { -p };
+                }
+            }
+        }
+    }
+
+    /// |lambda> = (sum_i g_i Z_i) |psi>, per sample.
+    fn apply_observable(&self, ws: &mut Workspace, batch: usize, grad_out: &[f64]) {
+        let n = self.qubits;
+        ws.lambda_re.clear();
+        ws.lambda_im.clear();
+        for a in 0..self.dim() {
+            for s in 0..batch {
+                let weight: f64 =
+                    (0..n).map(|i| if a >> i & 1 == 0 { grad_out[s * n + i] } else { -grad_out[s * n + i] }).sum();
+                ws.lambda_re.push(weight * ws.psi_re[a * batch + s]);
+                ws.lambda_im.push(weight * ws.psi_im[a * batch + s]);
+            }
+        }
+    }
+}
+
+fn check_len(what: &'static str, got: usize, expected: usize) -> Result<(), CircuitError> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(CircuitError::Length { what, expected, got })
+    }
+}
+
+fn check_values(what: &'static str, values: &[f64], expected: usize) -> Result<(), CircuitError> {
+    check_len(what, values.len(), expected)?;
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(CircuitError::NotFinite { what, index, value: values[index] }),
+        None => Ok(()),
+    }
+}
+
+/// Calls `f(a0, a1)` for every pair of basis states that differ only in bit `qubit` (a0 has it 0).
+fn for_each_pair(dim: usize, qubit: usize, mut f: impl FnMut(usize, usize)) {
+    let m = 1 << qubit;
+    for high in (0..dim).step_by(2 * m) {
+        for a0 in high..high + m {
+            f(a0, a0 + m);
+        }
+    }
+}
+
+/// CZ: flips the sign of every amplitude whose basis state has all bits of `mask` set.
+fn negate_where(mask: usize, batch: usize, re: &mut [f64], im: &mut [f64]) {
+    let dim = re.len() / batch;
+    for a in (0..dim).filter(|a| a & mask == mask) {
+        for v in [&mut re[a * batch..(a + 1) * batch], &mut im[a * batch..(a + 1) * batch]] {
+            v.iter_mut().for_each(|x| *x = -*x);
+        }
+    }
+}
+
+/// Splits the batch rows of amplitudes `a0` and `a1 > a0` of one state vector part.
+fn rows(v: &mut [f64], a0: usize, a1: usize, batch: usize) -> (&mut [f64], &mut [f64]) {
+    let (low, high) = v.split_at_mut(a1 * batch);
+    (&mut low[a0 * batch..(a0 + 1) * batch], &mut high[..batch])
+}
+
+/// R_axis(a) on `qubit`, with per-sample cos(a/2) and sin(a/2) (sin negated for the inverse).
+#[allow(clippy::too_many_arguments)]
+fn rotate(axis: Axis, qubit: usize, dim: usize, batch: usize, cos: &[f64], sin: &[f64], re: &mut [f64], im: &mut [f64]) {
+    for_each_pair(dim, qubit, |a0, a1| {
+        let (r0, r1) = rows(re, a0, a1, batch);
+        let (i0, i1) = rows(im, a0, a1, batch);
+        let lanes = r0.iter_mut().zip(r1.iter_mut()).zip(i0.iter_mut().zip(i1.iter_mut())).zip(cos.iter().zip(sin));
+        match axis {
+            // [[c, -is], [-is, c]]
+            Axis::X => lanes.for_each(|(((r0, r1), (i0, i1)), (&c, &s))| {
+                let (x0, x1, y0, y1) = (*r0, *r1, *i0, *i1);
+                *r0 = c * x0 + s * y1;
+                *i0 = c * y0 - s * x1;
+                *r1 = c * x1 + s * y0;
+                *i1 = c * y1 - s * x0;
+            }),
+            // [[c, -s], [s, c]]
+            Axis::Y => lanes.for_each(|(((r0, r1), (i0, i1)), (&c, &s))| {
+                let (x0, x1, y0, y1) = (*r0, *r1, *i0, *i1);
+                *r0 = c * x0 - s * x1;
+                *i0 = c * y0 - s * y1;
+                *r1 = s * x0 + c * x1;
+                *i1 = s * y0 + c * y1;
+            }),
+            // diag(c - is, c + is)
+            Axis::Z => lanes.for_each(|(((r0, r1), (i0, i1)), (&c, &s))| {
+                let (x0, x1, y0, y1) = (*r0, *r1, *i0, *i1);
+                *r0 = c * x0 + s * y0;
+                *i0 = c * y0 - s * x0;
+                *r1 = c * x1 - s * y1;
+                *i1 = c * y1 + s * x1;
+            }),
+        }
+    });
+}
+
+/// grad[s] = Im <lambda_s| P_qubit |psi_s>, the derivative of a rotation about P whose output is psi.
+#[allow(clippy::too_many_arguments)]
+fn pauli_overlap_im(
+    axis: Axis,
+    qubit: usize,
+    batch: usize,
+    psi_re: &[f64],
+    psi_im: &[f64],
+    lambda_re: &[f64],
+    lambda_im: &[f64],
+    grad: &mut [f64],
+) {
+    grad.fill(0.0);
+    let dim = psi_re.len() / batch;
+    fn row(v: &[f64], a: usize, batch: usize) -> &[f64] {
+        &v[a * batch..(a + 1) * batch]
+    }
+    let row = |v, a| row(v, a, batch);
+    for_each_pair(dim, qubit, |a0, a1| {
+        let (pr0, pi0, pr1, pi1) = (row(psi_re, a0), row(psi_im, a0), row(psi_re, a1), row(psi_im, a1));
+        let (lr0, li0, lr1, li1) = (row(lambda_re, a0), row(lambda_im, a0), row(lambda_re, a1), row(lambda_im, a1));
+        for s in 0..batch {
+            grad[s] += match axis {
+                // Im(conj(l0) p1 + conj(l1) p0)
+                Axis::X => lr0[s] * pi1[s] - li0[s] * pr1[s] + lr1[s] * pi0[s] - li1[s] * pr0[s],
+                // Y|0> = i|1>, Y|1> = -i|0>:  Re(conj(l1) p0) - Re(conj(l0) p1)
+                Axis::Y => lr1[s] * pr0[s] + li1[s] * pi0[s] - lr0[s] * pr1[s] - li0[s] * pi1[s],
+                // Im(conj(l0) p0) - Im(conj(l1) p1)
+                Axis::Z => lr0[s] * pi0[s] - li0[s] * pr0[s] - lr1[s] * pi1[s] + li1[s] * pr1[s],
+            };
+        }
+    });
+}
+
+/// The circuit as text, laid out like the paper's figure: one row per qubit, gates in columns
+/// in the order they act. Angles are named (θ3, x5), not valued.
+pub fn draw(circuit: &Circuit) -> String {
+    let layout = layout(circuit);
+    let n = circuit.qubits();
+    let columns = layout.iter().map(|p| p.column + 1).max().unwrap_or(0);
+    // cells[row][column]: qubit rows are even, the wire gaps between them odd.
+    let mut cells = vec![vec![String::new(); columns]; 2 * n - 1];
+    for placed in &layout {
+        let (low, high) = placed.gate.span();
+        match placed.gate {
+            Gate::Rotation { axis, angle, qubit } => {
+                cells[2 * qubit][placed.column] = format!("R{}({})", axis_name(axis), angle_name(angle));
+            }
+            Gate::Cz { .. } => {
+                for row in 2 * low..=2 * high {
+                    cells[row][placed.column] =
+                        if row == 2 * low || row == 2 * high { "●" } else if row % 2 == 0 { "┼" } else { "│" }.into();
+                }
+            }
+        }
+    }
+    let widths: Vec<usize> =
+        (0..columns).map(|c| cells.iter().map(|row| row[c].chars().count()).max().unwrap_or(0)).collect();
+    let label_width = format!("q{}", n - 1).len();
+    let mut text = String::new();
+    for (r, row) in cells.iter().enumerate() {
+        let wire = r % 2 == 0;
+        let (fill, label) = if wire { ('─', format!("q{}", r / 2)) } else { (' ', String::new()) };
+        text.push_str(&format!("{label:<label_width$} {}", if wire { "|0>─" } else { "    " }));
+        for (cell, &w) in row.iter().zip(&widths) {
+            let pad = w - cell.chars().count();
+            let left = pad / 2;
+            text.extend(std::iter::repeat_n(fill, left));
+            text.push_str(cell);
+            text.extend(std::iter::repeat_n(fill, pad - left));
+            text.push(fill);
+        }
+        if wire {
+            text.push_str("─ ⟨Z⟩");
+        } else {
+            text.truncate(text.trim_end().len());
+        }
+        text.push('\n');
+    }
+    text
+}
+
+/// A gate with the diagram column it is drawn in.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Placed {
+    pub column: usize,
+    #[serde(flatten)]
+    pub gate: Gate,
+}
+
+/// Places every gate in the earliest column after the last gate on any qubit of its span, so
+/// gates that act at once share a column and the picture keeps the order of the simulation.
+pub fn layout(circuit: &Circuit) -> Vec<Placed> {
+    let mut next_free = vec![0usize; circuit.qubits()];
+    circuit
+        .gates()
+        .iter()
+        .map(|&gate| {
+            let (low, high) = gate.span();
+            let column = next_free[low..=high].iter().copied().max().unwrap_or(0);
+            next_free[low..=high].fill(column + 1);
+            Placed { column, gate }
+        })
+        .collect()
+}
+
+/// A real number as QASM 2.0's grammar wants it: shortest round-trip digits, always with a point.
+fn qasm_real(value: f64) -> String {
+    let text = format!("{value:?}");
+    match text.find('e') {
+        Some(e) if !text[..e].contains('.') => format!("{}.0{}", &text[..e], &text[e..]),
+        _ => text,
+    }
+}
+
+fn axis_name(axis: Axis) -> &'static str {
+    match axis {
+        Axis::X => "x",
+        Axis::Y => "y",
+        Axis::Z => "z",
+    }
+}
+
+fn angle_name(angle: Angle) -> String {
+    match angle {
+        Angle::Theta(j) => format!("θ{j}"),
+        Angle::Input(k) => format!("x{k}"),
+    }
+}
+
+/// An OpenQASM 2.0 program of the circuit with every angle bound, measuring every qubit.
+pub fn to_qasm(circuit: &Circuit, theta: &[f64], inputs: &[f64]) -> Result<String, CircuitError> {
+    circuit.check(theta, inputs, 1)?;
+    let n = circuit.qubits();
+    let mut text = format!(
+        "OPENQASM 2.0;\ninclude \"qelib1.inc\";\n// PQC of {n} qubits and {} layers\nqreg q[{n}];\ncreg c[{n}];\n",
+        circuit.layers()
+    );
+    for gate in circuit.gates() {
+        match *gate {
+            Gate::Rotation { axis, qubit, angle } => {
+                let value = match angle {
+                    Angle::Theta(j) => theta[j],
+                    Angle::Input(k) => inputs[k],
+                };
+                text.push_str(&format!("r{}({}) q[{qubit}];\n", axis_name(axis), qasm_real(value)));
+            }
+            Gate::Cz { control, target } => text.push_str(&format!("cz q[{control}],q[{target}];\n")),
+        }
+    }
+    for q in 0..n {
+        text.push_str(&format!("measure q[{q}] -> c[{q}];\n"));
+    }
+    Ok(text)
+}

@@ -1,0 +1,12 @@
+//! `qrl-core`: everything of the hybrid quantum-classical DQN that is pure maths, in one crate that
+//! compiles natively and to `wasm32-unknown-unknown`, so that the browser runs exactly the code the
+//! trainer runs.
+//!
+//! It reads and writes bytes, never files, and knows no emulator and no browser.
+//!
+//! - [`circuit`]: the paper's parametrized quantum circuit, simulated exactly, with adjoint and
+//!   parameter-shift gradients.
+//! - [`rng`]: the seeded random number generator every component draws from.
+
+pub mod circuit;
+pub mod rng;
