@@ -89,8 +89,13 @@ pub struct Circuit {
 }
 
 /// Scratch memory of a simulation, kept between calls so the hot path does not allocate.
+///
+/// It also remembers the arguments of the last forward pass: a backward pass on the same
+/// arguments (the usual order in a network) then starts from the stored final states instead of
+/// running the circuit again.
 #[derive(Debug, Default, Clone)]
 pub struct Workspace {
+    forward_of: Option<(Vec<f64>, Vec<f64>, usize)>,
     psi_re: Vec<f64>,
     psi_im: Vec<f64>,
     lambda_re: Vec<f64>,
@@ -196,7 +201,7 @@ impl Circuit {
         check_values("grad_out", grad_out, batch * self.qubits)?;
         check_len("grad_theta", grad_theta.len(), self.num_theta())?;
         check_len("grad_inputs", grad_inputs.len(), batch * self.num_inputs())?;
-        self.run_forward(ws, theta, inputs, batch);
+        self.ensure_forward(ws, theta, inputs, batch);
         self.apply_observable(ws, batch, grad_out);
         grad_theta.fill(0.0);
         let nl = self.num_inputs();
@@ -216,6 +221,7 @@ impl Circuit {
             }
             self.apply_gate(ws, gate, theta, inputs, batch, -1.0, true);
         }
+        ws.forward_of = None; // psi has been walked back to |0...0>
         Ok(())
     }
 
@@ -337,7 +343,21 @@ impl Circuit {
         Ok(norms)
     }
 
+    /// Leaves the final states of (theta, inputs) in the workspace, simulating only if needed.
+    fn ensure_forward(&self, ws: &mut Workspace, theta: &[f64], inputs: &[f64], batch: usize) {
+        let cached = ws.forward_of.as_ref().is_some_and(|(t, x, b)| *b == batch && t == theta && x == inputs);
+        if !cached {
+            self.run_forward(ws, theta, inputs, batch);
+        }
+    }
+
     fn run_forward(&self, ws: &mut Workspace, theta: &[f64], inputs: &[f64], batch: usize) {
+        let (mut t, mut x) = ws.forward_of.take().map(|(t, x, _)| (t, x)).unwrap_or_default();
+        t.clear();
+        t.extend_from_slice(theta);
+        x.clear();
+        x.extend_from_slice(inputs);
+        ws.forward_of = Some((t, x, batch));
         let size = self.dim() * batch;
         for v in [&mut ws.psi_re, &mut ws.psi_im] {
             v.clear();
@@ -375,14 +395,20 @@ impl Circuit {
                 ws.cos.resize(batch, 0.0);
                 ws.sin.resize(batch, 0.0);
                 let nl = self.num_inputs();
-                for s in 0..batch {
-                    let a = match angle {
-                        Angle::Theta(j) => theta[j],
-                        Angle::Input(k) => inputs[s * nl + k],
-                    };
-                    let half = 0.5 * a;
-                    ws.cos[s] = half.cos();
-                    ws.sin[s] = direction * half.sin();
+                let (sin, cos) = (&mut ws.sin[..batch], &mut ws.cos[..batch]);
+                match angle {
+                    Angle::Theta(j) => {
+                        let (s, c) = (0.5 * theta[j]).sin_cos();
+                        sin.fill(direction * s);
+                        cos.fill(c);
+                    }
+                    Angle::Input(k) => {
+                        for (sample, (sin, cos)) in sin.iter_mut().zip(cos.iter_mut()).enumerate() {
+                            let (s, c) = (0.5 * inputs[sample * nl + k]).sin_cos();
+                            *sin = direction * s;
+                            *cos = c;
+                        }
+                    }
                 }
                 rotate(axis, qubit, dim, batch, &ws.cos, &ws.sin, &mut ws.psi_re, &mut ws.psi_im);
                 if with_lambda {
@@ -517,19 +543,18 @@ fn pauli_overlap_im(
     fn row(v: &[f64], a: usize, batch: usize) -> &[f64] {
         &v[a * batch..(a + 1) * batch]
     }
-    let row = |v, a| row(v, a, batch);
+    let grad = &mut grad[..batch];
     for_each_pair(dim, qubit, |a0, a1| {
-        let (pr0, pi0, pr1, pi1) = (row(psi_re, a0), row(psi_im, a0), row(psi_re, a1), row(psi_im, a1));
-        let (lr0, li0, lr1, li1) = (row(lambda_re, a0), row(lambda_im, a0), row(lambda_re, a1), row(lambda_im, a1));
-        for s in 0..batch {
-            grad[s] += match axis {
-                // Im(conj(l0) p1 + conj(l1) p0)
-                Axis::X => lr0[s] * pi1[s] - li0[s] * pr1[s] + lr1[s] * pi0[s] - li1[s] * pr0[s],
-                // Y|0> = i|1>, Y|1> = -i|0>:  Re(conj(l1) p0) - Re(conj(l0) p1)
-                Axis::Y => lr1[s] * pr0[s] + li1[s] * pi0[s] - lr0[s] * pr1[s] - li0[s] * pi1[s],
-                // Im(conj(l0) p0) - Im(conj(l1) p1)
-                Axis::Z => lr0[s] * pi0[s] - li0[s] * pr0[s] - lr1[s] * pi1[s] + li1[s] * pr1[s],
-            };
+        let (pr0, pr1, pi0, pi1) = (row(psi_re, a0, batch), row(psi_re, a1, batch), row(psi_im, a0, batch), row(psi_im, a1, batch));
+        let (lr0, lr1, li0, li1) =
+            (row(lambda_re, a0, batch), row(lambda_re, a1, batch), row(lambda_im, a0, batch), row(lambda_im, a1, batch));
+        match axis {
+            // Im(conj(l0) p1 + conj(l1) p0)
+            Axis::X => (0..batch).for_each(|s| grad[s] += lr0[s] * pi1[s] - li0[s] * pr1[s] + lr1[s] * pi0[s] - li1[s] * pr0[s]),
+            // Y|0> = i|1>, Y|1> = -i|0>:  Re(conj(l1) p0) - Re(conj(l0) p1)
+            Axis::Y => (0..batch).for_each(|s| grad[s] += lr1[s] * pr0[s] + li1[s] * pi0[s] - lr0[s] * pr1[s] - li0[s] * pi1[s]),
+            // Im(conj(l0) p0) - Im(conj(l1) p1)
+            Axis::Z => (0..batch).for_each(|s| grad[s] += lr0[s] * pi0[s] - li0[s] * pr0[s] - lr1[s] * pi1[s] + li1[s] * pr1[s]),
         }
     });
 }

@@ -213,3 +213,25 @@ fn bad_arguments_are_errors_that_name_them() {
     let err = c.jacobians(&[0.0; 18], &[0.0, f64::NAN, 0.0, 0.0]).unwrap_err();
     assert_eq!(err.to_string(), "inputs[1] is NaN, not a finite number");
 }
+
+#[test]
+fn backward_after_forward_reuses_its_states_only_when_the_arguments_match() {
+    let mut rng = Rng::seed(21);
+    let circuit = Circuit::new(4, 2).unwrap();
+    let batch = 3;
+    let (theta, inputs, grad_out) = random_problem(&mut rng, &circuit, batch);
+    let (_, other_inputs, _) = random_problem(&mut rng, &circuit, batch);
+    let vjp = |ws: &mut Workspace| {
+        let (mut gt, mut gx) = (vec![0.0; theta.len()], vec![0.0; inputs.len()]);
+        circuit.backward(ws, &theta, &inputs, batch, &grad_out, &mut gt, &mut gx).unwrap();
+        (gt, gx)
+    };
+    let fresh = vjp(&mut Workspace::default());
+    let mut out = vec![0.0; batch * 4];
+    let mut ws = Workspace::default();
+    circuit.forward(&mut ws, &theta, &inputs, batch, &mut out).unwrap();
+    assert_eq!(vjp(&mut ws), fresh, "after a forward on the same arguments");
+    circuit.forward(&mut ws, &theta, &other_inputs, batch, &mut out).unwrap();
+    assert_eq!(vjp(&mut ws), fresh, "after a forward on other inputs");
+    assert_eq!(vjp(&mut ws), fresh, "after a backward");
+}

@@ -1,0 +1,72 @@
+//! The wasm build in a real browser (`wasm-pack test --headless --chrome`): the same cirq cases
+//! that the native tests check, through the bindings JavaScript calls.
+#![cfg(target_arch = "wasm32")]
+
+use qrl_wasm::Circuit;
+use serde::Deserialize;
+use wasm_bindgen_test::*;
+
+wasm_bindgen_test_configure!(run_in_browser);
+
+const CASES: &str = include_str!("../../../../shared/testdata/pqc/cases.json");
+
+#[derive(Deserialize)]
+struct Case {
+    qubits: usize,
+    layers: usize,
+    theta: Vec<f64>,
+    inputs: Vec<f64>,
+    expectations: Vec<f64>,
+    jacobian_theta: Vec<Vec<f64>>,
+    jacobian_inputs: Vec<Vec<f64>>,
+}
+
+#[derive(Deserialize)]
+struct Evaluated {
+    expectations: Vec<f64>,
+    jacobian_theta: Vec<Vec<f64>>,
+    jacobian_inputs: Vec<Vec<f64>>,
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+}
+
+#[wasm_bindgen_test]
+fn cirq_cases_hold_in_the_browser() {
+    let cases: Vec<Case> = serde_json::from_str(CASES).unwrap();
+    assert_eq!(cases.len(), 6);
+    for case in &cases {
+        let circuit = Circuit::new(case.qubits, case.layers).unwrap();
+        let got: Evaluated = serde_wasm_bindgen::from_value(circuit.evaluate(&case.theta, &case.inputs).unwrap()).unwrap();
+        assert!(max_abs_diff(&got.expectations, &case.expectations) < 1e-10);
+        for (g, c) in got.jacobian_theta.iter().zip(&case.jacobian_theta) {
+            assert!(max_abs_diff(g, c) < 1e-10);
+        }
+        for (g, c) in got.jacobian_inputs.iter().zip(&case.jacobian_inputs) {
+            assert!(max_abs_diff(g, c) < 1e-10);
+        }
+        let bloch = circuit.bloch(&case.theta, &case.inputs).unwrap();
+        let z: Vec<f64> = bloch.chunks(3).map(|b| b[2]).collect();
+        assert!(max_abs_diff(&z, &case.expectations) < 1e-10);
+    }
+}
+
+#[wasm_bindgen_test]
+fn layout_lists_every_gate_of_the_circuit() {
+    let circuit = Circuit::new(4, 4).unwrap();
+    let layout: Vec<serde_json::Value> = serde_wasm_bindgen::from_value(circuit.layout().unwrap()).unwrap();
+    let count = |kind: &str| layout.iter().filter(|g| g["gate"] == kind).count();
+    assert_eq!((count("rotation"), count("cz")), (60 + 16, 16));
+    assert_eq!(layout[0]["angle"]["source"], "theta");
+    assert!(circuit.diagram().starts_with("q0 |0>─Rx(θ0)"));
+}
+
+#[wasm_bindgen_test]
+fn bad_arguments_are_exceptions_not_panics() {
+    assert!(Circuit::new(0, 1).is_err());
+    let circuit = Circuit::new(2, 1).unwrap();
+    assert!(circuit.evaluate(&[0.0; 3], &[0.0; 2]).is_err());
+    assert!(circuit.evaluate(&[0.0; 12], &[f64::NAN, 0.0]).is_err());
+}
