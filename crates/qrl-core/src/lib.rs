@@ -9,4 +9,7 @@
 //! - [`rng`]: the seeded random number generator every component draws from.
 
 pub mod circuit;
+pub mod layers;
+pub mod linalg;
+pub mod model;
 pub mod rng;
