@@ -9,7 +9,10 @@
 //! - [`rng`]: the seeded random number generator every component draws from.
 
 pub mod circuit;
+pub mod dqn;
 pub mod layers;
 pub mod linalg;
 pub mod model;
+pub mod observation;
+pub mod optim;
 pub mod rng;

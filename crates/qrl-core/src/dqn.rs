@@ -1,0 +1,419 @@
+//! Vanilla DQN as the authors ran it (TF-Agents' DqnAgent with a squared loss), with no emulator
+//! in sight: the replay memory, the exploration schedule, the TD target and loss, and the learner
+//! that owns the online and target networks.
+//!
+//! One update on a minibatch of (s, a, r, s', done):
+//!   y = reward_scale * r + gamma * (1 - done) * max_a' Q_target(s', a')
+//!   loss = mean_b (Q_online(s, a) - y)^2
+//! then Adam on the online network. The target network is a copy refreshed every
+//! `target_update` environment steps by the caller. No double DQN, no gradient clipping.
+
+use crate::model::{ModelConfig, ModelError, QNetwork};
+use crate::observation::STACK;
+use crate::optim::{Adam, AdamConfig, LearningRates};
+use crate::rng::Rng;
+use serde::{Deserialize, Serialize};
+
+/// Epsilon-greedy exploration: 1 during the random warm-up, then linear decay to `end`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpsilonSchedule {
+    pub start: f64,
+    pub end: f64,
+    /// Steps of uniformly random play before learning starts.
+    pub warmup: u64,
+    /// Steps over which epsilon falls from `start` to `end` after the warm-up.
+    pub decay: u64,
+}
+
+impl EpsilonSchedule {
+    pub fn at(&self, step: u64) -> f64 {
+        if step < self.warmup {
+            return 1.0;
+        }
+        let progress = ((step - self.warmup) as f64 / self.decay.max(1) as f64).min(1.0);
+        self.start + (self.end - self.start) * progress
+    }
+}
+
+/// One minibatch: observations `[batch, 84, 84, 4]` before and after each action.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Batch {
+    pub observations: Vec<u8>,
+    pub next_observations: Vec<u8>,
+    pub actions: Vec<usize>,
+    pub rewards: Vec<f32>,
+    pub dones: Vec<bool>,
+}
+
+impl Batch {
+    pub fn len(&self) -> usize {
+        self.actions.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.actions.is_empty()
+    }
+}
+
+/// TD targets y_b = reward_scale * r_b + gamma * (1 - done_b) * max_a Q_next[b, a].
+pub fn td_targets(q_next: &[f32], actions: usize, rewards: &[f32], dones: &[bool], gamma: f32, reward_scale: f32) -> Vec<f32> {
+    q_next
+        .chunks_exact(actions)
+        .zip(rewards)
+        .zip(dones)
+        .map(|((q, &r), &done)| {
+            let best = q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            reward_scale * r + if done { 0.0 } else { gamma * best }
+        })
+        .collect()
+}
+
+/// Mean squared TD error over the batch, and its gradient with respect to every Q-value
+/// (non-zero only at the action taken).
+pub fn td_loss(q: &[f32], actions: usize, taken: &[usize], targets: &[f32]) -> (f64, Vec<f32>) {
+    let batch = taken.len();
+    let mut grad = vec![0.0; q.len()];
+    let mut loss = 0.0f64;
+    for (b, (&a, &y)) in taken.iter().zip(targets).enumerate() {
+        let error = q[b * actions + a] - y;
+        loss += (error as f64).powi(2);
+        grad[b * actions + a] = 2.0 * error / batch as f32;
+    }
+    (loss / batch as f64, grad)
+}
+
+/// The replay memory. Each preprocessed frame is stored once, with the action, reward and
+/// done flag of the step that produced it; a transition's two stacks are rebuilt from the
+/// frames at sampling time. A frame that begins an episode is marked, and a stack never reaches
+/// past it: the first frame fills the places before it, as at reset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayMemory {
+    capacity: usize,
+    frame_len: usize,
+    frames: Vec<u8>,
+    actions: Vec<u8>,
+    rewards: Vec<f32>,
+    dones: Vec<bool>,
+    starts: Vec<bool>,
+    /// Slot the next frame goes into.
+    next: usize,
+    /// Slots filled (at most `capacity`).
+    len: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReplayError {
+    #[error("the replay memory holds no complete transition yet")]
+    Empty,
+    #[error("a step was added before any episode was started")]
+    NoEpisode,
+}
+
+impl ReplayMemory {
+    /// Room for `capacity` frames (each transition needs one, each episode one more for its first frame).
+    pub fn new(capacity: usize, frame_len: usize) -> Self {
+        Self {
+            capacity,
+            frame_len,
+            frames: vec![0; capacity * frame_len],
+            actions: vec![0; capacity],
+            rewards: vec![0.0; capacity],
+            dones: vec![false; capacity],
+            starts: vec![false; capacity],
+            next: 0,
+            len: 0,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+    /// Bytes the memory holds.
+    pub fn bytes(&self) -> usize {
+        self.frames.len() + self.actions.len() + self.rewards.len() * 4 + self.dones.len() + self.starts.len()
+    }
+
+    fn write(&mut self, frame: &[u8], start: bool, action: u8, reward: f32, done: bool) {
+        assert_eq!(frame.len(), self.frame_len, "replay: frame of the wrong size");
+        let slot = self.next;
+        self.frames[slot * self.frame_len..(slot + 1) * self.frame_len].copy_from_slice(frame);
+        self.starts[slot] = start;
+        self.actions[slot] = action;
+        self.rewards[slot] = reward;
+        self.dones[slot] = done;
+        self.next = (slot + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+
+    /// The first frame of an episode (the reset observation).
+    pub fn start_episode(&mut self, frame: &[u8]) {
+        self.write(frame, true, 0, 0.0, false);
+    }
+
+    /// The frame observed after taking `action`, with the step's raw reward and whether it ended the episode.
+    pub fn push(&mut self, action: usize, reward: f32, done: bool, frame: &[u8]) -> Result<(), ReplayError> {
+        let previous = (self.next + self.capacity - 1) % self.capacity;
+        if self.len == 0 || self.dones[previous] {
+            return Err(ReplayError::NoEpisode);
+        }
+        self.write(frame, false, action as u8, reward, done);
+        Ok(())
+    }
+
+    /// Slot of the `age`-th oldest frame.
+    fn slot(&self, age: usize) -> usize {
+        (self.next + self.capacity - self.len + age) % self.capacity
+    }
+
+    /// The 4 slots of the stack ending at the frame of age `age`, oldest first, or None when it
+    /// would need a frame the memory no longer holds.
+    fn stack_slots(&self, age: usize) -> Option<[usize; STACK]> {
+        let mut slots = [0; STACK];
+        let mut cur = age;
+        for k in (0..STACK).rev() {
+            let slot = self.slot(cur);
+            slots[k] = slot;
+            if k > 0 && !self.starts[slot] {
+                cur = cur.checked_sub(1)?;
+            }
+        }
+        Some(slots)
+    }
+
+    fn write_stack(&self, slots: [usize; STACK], out: &mut [u8]) {
+        let frame = |s: usize| &self.frames[s * self.frame_len..(s + 1) * self.frame_len];
+        crate::observation::interleave([frame(slots[0]), frame(slots[1]), frame(slots[2]), frame(slots[3])], out);
+    }
+
+    /// The stacks (s, s') of the transition into the frame of age `age`, if it is one.
+    fn transition(&self, age: usize) -> Option<([usize; STACK], [usize; STACK])> {
+        if age == 0 || self.starts[self.slot(age)] {
+            return None;
+        }
+        Some((self.stack_slots(age - 1)?, self.stack_slots(age)?))
+    }
+
+    /// A minibatch drawn uniformly from the stored transitions, written into `batch` (reused).
+    pub fn sample(&self, rng: &mut Rng, size: usize, batch: &mut Batch) -> Result<(), ReplayError> {
+        if !(1..self.len).any(|age| self.transition(age).is_some()) {
+            return Err(ReplayError::Empty);
+        }
+        let obs_len = self.frame_len * STACK;
+        batch.observations.resize(size * obs_len, 0);
+        batch.next_observations.resize(size * obs_len, 0);
+        batch.actions.clear();
+        batch.rewards.clear();
+        batch.dones.clear();
+        for b in 0..size {
+            // Rejection keeps the draw uniform over valid transitions; invalid ones are rare
+            // (episode starts and the oldest few frames).
+            let (age, (s, s_next)) = loop {
+                let age = 1 + rng.below(self.len - 1);
+                if let Some(t) = self.transition(age) {
+                    break (age, t);
+                }
+            };
+            self.write_stack(s, &mut batch.observations[b * obs_len..(b + 1) * obs_len]);
+            self.write_stack(s_next, &mut batch.next_observations[b * obs_len..(b + 1) * obs_len]);
+            let slot = self.slot(age);
+            batch.actions.push(self.actions[slot] as usize);
+            batch.rewards.push(self.rewards[slot]);
+            batch.dones.push(self.dones[slot]);
+        }
+        Ok(())
+    }
+}
+
+/// The hyperparameters of one update.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UpdateConfig {
+    pub gamma: f64,
+    pub reward_scale: f64,
+    pub learning_rates: LearningRates,
+    pub adam: AdamConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error("the loss became {loss} at update {update}: training diverged")]
+    NonFiniteLoss { update: u64, loss: f64 },
+    #[error("weight {name}[{index}] became {value} at update {update}: training diverged")]
+    NonFiniteWeight { update: u64, name: String, index: usize, value: f32 },
+}
+
+/// What one update reports.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct UpdateStats {
+    pub loss: f64,
+    /// Mean over the batch of max_a Q_online(s, a).
+    pub mean_max_q: f64,
+}
+
+/// The online network, its target copy and the optimiser.
+#[derive(Debug, Clone)]
+pub struct Learner {
+    pub online: QNetwork,
+    pub target: QNetwork,
+    pub adam: Adam,
+    pub config: UpdateConfig,
+    q_next: Vec<f32>,
+}
+
+impl Learner {
+    pub fn new(online: QNetwork, config: UpdateConfig) -> Self {
+        let adam = Adam::new(&online.params(), config.learning_rates.clone(), config.adam.clone());
+        let target = online.clone();
+        Self { online, target, adam, config, q_next: Vec::new() }
+    }
+
+    pub fn from_config(model: ModelConfig, seed: u64, config: UpdateConfig) -> Result<Self, ModelError> {
+        Ok(Self::new(QNetwork::new(model, seed)?, config))
+    }
+
+    /// Hard copy of the online weights into the target network.
+    pub fn sync_target(&mut self) {
+        self.target.copy_weights_from(&self.online);
+    }
+
+    /// One DQN update on `batch`. A non-finite loss or weight is an error and leaves the caller
+    /// to keep its last good checkpoint.
+    pub fn update(&mut self, batch: &Batch) -> Result<UpdateStats, TrainError> {
+        let size = batch.len();
+        let actions = self.online.config().actions;
+        self.q_next.clear();
+        self.q_next.extend_from_slice(self.target.forward(&batch.next_observations, size)?);
+        let targets = td_targets(
+            &self.q_next,
+            actions,
+            &batch.rewards,
+            &batch.dones,
+            self.config.gamma as f32,
+            self.config.reward_scale as f32,
+        );
+        self.online.zero_grad();
+        let q = self.online.forward(&batch.observations, size)?;
+        let mean_max_q = q.chunks_exact(actions).map(|row| row.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64).sum::<f64>()
+            / size as f64;
+        let (loss, grad) = td_loss(q, actions, &batch.actions, &targets);
+        let update = self.adam.step + 1;
+        if !loss.is_finite() {
+            return Err(TrainError::NonFiniteLoss { update, loss });
+        }
+        self.online.backward(&grad)?;
+        self.adam.update(self.online.params_mut());
+        for p in self.online.params() {
+            if let Some(index) = p.value.iter().position(|v| !v.is_finite()) {
+                return Err(TrainError::NonFiniteWeight { update, name: p.name.clone(), index, value: p.value[index] });
+            }
+        }
+        Ok(UpdateStats { loss, mean_max_q })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn epsilon_is_one_in_warm_up_then_falls_linearly_and_stays() {
+        let schedule = EpsilonSchedule { start: 1.0, end: 0.01, warmup: 20_000, decay: 250_000 };
+        assert_eq!(schedule.at(0), 1.0);
+        assert_eq!(schedule.at(19_999), 1.0);
+        assert_eq!(schedule.at(20_000), 1.0);
+        assert!((schedule.at(20_000 + 125_000) - 0.505).abs() < 1e-12);
+        assert!((schedule.at(270_000) - 0.01).abs() < 1e-12);
+        assert!((schedule.at(1_000_000) - 0.01).abs() < 1e-12);
+    }
+
+    #[test]
+    fn td_targets_and_loss_by_hand() {
+        // y = 10 r + 0.5 max Q', and no bootstrap after the terminal step.
+        let q_next = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        let targets = td_targets(&q_next, 3, &[1.0, -1.0], &[false, true], 0.5, 10.0);
+        assert_eq!(targets, [11.5, -10.0]);
+        // errors: Q(s0, 2) - 11.5 = -9.5, Q(s1, 0) + 10 = 13; loss (90.25 + 169) / 2.
+        let q = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0];
+        let (loss, grad) = td_loss(&q, 3, &[2, 0], &targets);
+        assert_eq!(loss, 129.625);
+        assert_eq!(grad, [0.0, 0.0, -9.5, 13.0, 0.0, 0.0]);
+    }
+
+    /// Frames of one byte each, valued by their number, so stacks can be read by eye.
+    fn memory_with_two_episodes(capacity: usize) -> ReplayMemory {
+        let mut m = ReplayMemory::new(capacity, 1);
+        m.start_episode(&[1]);
+        m.push(1, 0.5, false, &[2]).unwrap();
+        m.push(2, -1.0, true, &[3]).unwrap();
+        m.start_episode(&[4]);
+        m.push(0, 2.0, false, &[5]).unwrap();
+        m
+    }
+
+    fn sample_all(m: &ReplayMemory, draws: usize) -> Vec<(Vec<u8>, usize, f32, bool, Vec<u8>)> {
+        let mut rng = Rng::seed(3);
+        let mut batch = Batch::default();
+        m.sample(&mut rng, draws, &mut batch).unwrap();
+        (0..draws)
+            .map(|b| {
+                let s = batch.observations[b * 4..(b + 1) * 4].to_vec();
+                let s2 = batch.next_observations[b * 4..(b + 1) * 4].to_vec();
+                (s, batch.actions[b], batch.rewards[b], batch.dones[b], s2)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn replay_rebuilds_stacks_by_hand_and_never_across_an_episode_boundary() {
+        let m = memory_with_two_episodes(10);
+        assert_eq!(m.len(), 5, "5 frames for 3 transitions");
+        let expected = [
+            (vec![1, 1, 1, 1], 1, 0.5, false, vec![1, 1, 1, 2]),
+            (vec![1, 1, 1, 2], 2, -1.0, true, vec![1, 1, 2, 3]),
+            (vec![4, 4, 4, 4], 0, 2.0, false, vec![4, 4, 4, 5]),
+        ];
+        let drawn = sample_all(&m, 600);
+        for t in &drawn {
+            assert!(expected.contains(t), "{t:?} is no stored transition");
+        }
+        for t in &expected {
+            let count = drawn.iter().filter(|d| *d == t).count();
+            assert!((150..250).contains(&count), "{t:?} drawn {count} times of 600: not uniform");
+        }
+    }
+
+    #[test]
+    fn replay_forgets_the_oldest_frames_and_never_uses_them() {
+        // Capacity 4 keeps frames 2, 3, 4, 5. Into 3: s would be the stack [1, 1, 1, 2], whose
+        // frame 1 is gone, so it is never drawn. Into 5: s = [4, 4, 4, 4], the only one left.
+        let m = memory_with_two_episodes(4);
+        assert_eq!(m.len(), 4);
+        for t in sample_all(&m, 100) {
+            assert_eq!(t, (vec![4, 4, 4, 4], 0, 2.0, false, vec![4, 4, 4, 5]));
+        }
+    }
+
+    #[test]
+    fn replay_refuses_steps_outside_an_episode_and_sampling_from_nothing() {
+        let mut m = ReplayMemory::new(4, 1);
+        assert_eq!(m.push(0, 0.0, false, &[1]), Err(ReplayError::NoEpisode));
+        m.start_episode(&[1]);
+        let mut batch = Batch::default();
+        assert_eq!(m.sample(&mut Rng::seed(0), 1, &mut batch), Err(ReplayError::Empty));
+        m.push(0, 0.0, true, &[2]).unwrap();
+        assert_eq!(m.push(0, 0.0, false, &[3]), Err(ReplayError::NoEpisode), "after a terminal step");
+        assert!(m.sample(&mut Rng::seed(0), 1, &mut batch).is_ok());
+    }
+
+    #[test]
+    fn a_full_memory_of_the_paper_fits_well_under_a_gigabyte() {
+        let m = ReplayMemory::new(100_000, crate::observation::FRAME_LEN);
+        assert!(m.bytes() < 720_000_000, "{} bytes", m.bytes());
+    }
+}

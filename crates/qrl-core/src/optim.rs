@@ -1,0 +1,162 @@
+//! Adam as Keras implements it, with one learning rate per named group of parameters.
+//!
+//! Per step t, for a parameter w with gradient g:
+//!   alpha = lr * sqrt(1 - beta2^t) / (1 - beta1^t)
+//!   m += (1 - beta1) (g - m);   v += (1 - beta2) (g^2 - v)
+//!   w -= alpha * m / (sqrt(v) + epsilon)
+//! (epsilon is added to the uncorrected sqrt(v), as in Keras and TensorFlow). A group's rate of 0
+//! freezes it.
+
+use crate::layers::Param;
+use serde::{Deserialize, Serialize};
+
+/// The learning rate of every group of the paper's models.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearningRates {
+    pub conv1: f64,
+    pub conv2: f64,
+    pub conv3: f64,
+    /// The pre-processing (hybrid) or bottleneck (classical) layer.
+    pub pre: f64,
+    /// The circuit's angles theta.
+    pub pqc: f64,
+    /// The 512-unit layer of the classical models.
+    pub hidden: f64,
+    /// The final layer: the rate the paper varies.
+    pub post: f64,
+}
+
+pub const GROUPS: [&str; 7] = ["conv1", "conv2", "conv3", "pre", "pqc", "hidden", "post"];
+
+impl LearningRates {
+    pub fn uniform(rate: f64) -> Self {
+        Self { conv1: rate, conv2: rate, conv3: rate, pre: rate, pqc: rate, hidden: rate, post: rate }
+    }
+    pub fn get(&self, group: &str) -> Option<f64> {
+        Some(match group {
+            "conv1" => self.conv1,
+            "conv2" => self.conv2,
+            "conv3" => self.conv3,
+            "pre" => self.pre,
+            "pqc" => self.pqc,
+            "hidden" => self.hidden,
+            "post" => self.post,
+            _ => return None,
+        })
+    }
+    pub fn get_mut(&mut self, group: &str) -> Option<&mut f64> {
+        Some(match group {
+            "conv1" => &mut self.conv1,
+            "conv2" => &mut self.conv2,
+            "conv3" => &mut self.conv3,
+            "pre" => &mut self.pre,
+            "pqc" => &mut self.pqc,
+            "hidden" => &mut self.hidden,
+            "post" => &mut self.post,
+            _ => return None,
+        })
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdamConfig {
+    pub beta1: f64,
+    pub beta2: f64,
+    pub epsilon: f64,
+}
+
+impl Default for AdamConfig {
+    /// Keras' defaults.
+    fn default() -> Self {
+        Self { beta1: 0.9, beta2: 0.999, epsilon: 1e-7 }
+    }
+}
+
+/// Adam's state: the step count and both moments of every parameter, in the model's `params()` order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Adam {
+    pub config: AdamConfig,
+    pub rates: LearningRates,
+    pub step: u64,
+    pub m: Vec<Vec<f32>>,
+    pub v: Vec<Vec<f32>>,
+}
+
+impl Adam {
+    pub fn new(params: &[&Param], rates: LearningRates, config: AdamConfig) -> Self {
+        let zeros = || params.iter().map(|p| vec![0.0; p.value.len()]).collect();
+        Self { config, rates, step: 0, m: zeros(), v: zeros() }
+    }
+
+    /// One update of every parameter from its `grad`.
+    pub fn update(&mut self, params: Vec<&mut Param>) {
+        assert_eq!(params.len(), self.m.len(), "Adam: the model has other parameters than the optimiser");
+        self.step += 1;
+        let AdamConfig { beta1, beta2, epsilon } = self.config;
+        let t = self.step as i32;
+        let correction = (1.0 - beta2.powi(t)).sqrt() / (1.0 - beta1.powi(t));
+        let (b1, b2, eps) = ((1.0 - beta1) as f32, (1.0 - beta2) as f32, epsilon as f32);
+        for ((p, m), v) in params.into_iter().zip(&mut self.m).zip(&mut self.v) {
+            let rate = self.rates.get(p.group()).unwrap_or_else(|| panic!("no learning rate for {}", p.name));
+            if rate == 0.0 {
+                continue;
+            }
+            let alpha = (rate * correction) as f32;
+            for (((w, &g), m), v) in p.value.iter_mut().zip(&p.grad).zip(m.iter_mut()).zip(v.iter_mut()) {
+                *m += (g - *m) * b1;
+                *v += (g * g - *v) * b2;
+                *w -= alpha * *m / (v.sqrt() + eps);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn param(group: &str, value: f32, grad: f32) -> Param {
+        let mut p = Param::zeros(format!("{group}.weight"), vec![1]);
+        p.value[0] = value;
+        p.grad[0] = grad;
+        p
+    }
+
+    #[test]
+    fn two_steps_by_hand() {
+        // lr 0.1, w = 1, g = 0.5 then g = -0.25. By hand (Keras' formula):
+        // t=1: m = 0.05, v = 0.00025, alpha = 0.1 sqrt(0.001) / 0.1 = 0.0316227766,
+        //      w = 1 - 0.0316227766 * 0.05 / (0.0158113883 + 1e-7) = 0.9000006325
+        // t=2: m = 0.045 - 0.025 = 0.02, v = 0.00024975 + 0.0000625 = 0.00031225,
+        //      alpha = 0.1 sqrt(1 - 0.998001) / (1 - 0.81) = 0.0235320... ,
+        //      w = 0.9000006325 - alpha * 0.02 / (sqrt(0.00031225) + 1e-7)
+        let mut p = param("post", 1.0, 0.5);
+        let mut frozen = param("conv1", 1.0, 0.5);
+        let mut rates = LearningRates::uniform(0.1);
+        rates.conv1 = 0.0;
+        let mut adam = Adam::new(&[&p, &frozen], rates, AdamConfig::default());
+        adam.update(vec![&mut p, &mut frozen]);
+        assert!((p.value[0] - 0.900_000_63).abs() < 1e-6, "{}", p.value[0]);
+        assert!((adam.m[0][0] - 0.05).abs() < 1e-8 && (adam.v[0][0] - 0.000_25).abs() < 1e-9, "{:?} {:?}", adam.m, adam.v);
+        p.grad[0] = -0.25;
+        adam.update(vec![&mut p, &mut frozen]);
+        let alpha2 = 0.1 * (1.0f64 - 0.999f64.powi(2)).sqrt() / (1.0 - 0.9f64.powi(2));
+        let expected = 0.900_000_632_5 - alpha2 * 0.02 / (0.000_312_25f64.sqrt() + 1e-7);
+        assert!((p.value[0] as f64 - expected).abs() < 1e-6, "{} vs {expected}", p.value[0]);
+        assert!((expected - 0.873_367).abs() < 1e-5, "the hand value itself: {expected}");
+        assert_eq!(frozen.value[0], 1.0, "a rate of 0 freezes the group");
+    }
+
+    #[test]
+    fn first_step_moves_every_weight_by_about_the_learning_rate() {
+        let mut p = Param::zeros("pre.weight".into(), vec![3]);
+        p.grad = vec![0.1, -2.0, 50.0];
+        let mut adam = Adam::new(&[&p], LearningRates::uniform(2.5e-4), AdamConfig::default());
+        adam.update(vec![&mut p]);
+        for (w, g) in p.value.iter().zip(&p.grad) {
+            assert!((w + 2.5e-4 * g.signum()).abs() < 1e-7, "{w}");
+        }
+    }
+}

@@ -1,0 +1,70 @@
+//! The DQN update end to end on hand-made transitions whose right answer is known.
+
+use qrl_core::dqn::{Batch, Learner, TrainError, UpdateConfig};
+use qrl_core::model::{ModelConfig, OBS_LEN};
+use qrl_core::optim::{AdamConfig, LearningRates};
+use qrl_core::rng::Rng;
+
+fn config(rate: f64, reward_scale: f64) -> UpdateConfig {
+    UpdateConfig { gamma: 0.99, reward_scale, learning_rates: LearningRates::uniform(rate), adam: AdamConfig::default() }
+}
+
+fn terminal_batch(rewards: &[f32]) -> Batch {
+    let mut rng = Rng::seed(4);
+    let n = rewards.len();
+    let random = |rng: &mut Rng| (0..n * OBS_LEN).map(|_| rng.below(256) as u8).collect::<Vec<u8>>();
+    Batch {
+        observations: random(&mut rng),
+        next_observations: random(&mut rng),
+        actions: (0..n).map(|b| b % 3).collect(),
+        rewards: rewards.to_vec(),
+        dones: vec![true; n],
+    }
+}
+
+#[test]
+fn q_values_of_terminal_transitions_converge_to_the_scaled_reward() {
+    for model in [ModelConfig::hybrid(4, 4, 3), ModelConfig::classical(4, 4, 3)] {
+        // After a terminal step the target is just reward_scale * r: here 10 r.
+        let batch = terminal_batch(&[0.1, -0.1, 0.05, 0.0]);
+        let mut learner = Learner::from_config(model.clone(), 1, config(1e-3, 10.0)).unwrap();
+        let first = learner.update(&batch).unwrap().loss;
+        let mut last = first;
+        for _ in 0..300 {
+            last = learner.update(&batch).unwrap().loss;
+        }
+        assert!(last < first * 0.01 && last < 1e-2, "{:?}: loss {first} -> {last}", model.kind);
+        let q = learner.online.forward(&batch.observations, 4).unwrap().to_vec();
+        for (b, r) in batch.rewards.iter().enumerate() {
+            let got = q[b * 3 + batch.actions[b]];
+            assert!((got - 10.0 * r).abs() < 0.15, "{:?}: Q(s{b}) = {got}, expected {}", model.kind, 10.0 * r);
+        }
+    }
+}
+
+#[test]
+fn the_target_network_moves_only_when_synced() {
+    let mut batch = terminal_batch(&[1.0, 0.0]);
+    batch.dones = vec![false, false];
+    let mut learner = Learner::from_config(ModelConfig::hybrid(4, 4, 3), 2, config(1e-3, 1.0)).unwrap();
+    let before: Vec<f32> = learner.target.forward(&batch.next_observations, 2).unwrap().to_vec();
+    for _ in 0..5 {
+        learner.update(&batch).unwrap();
+    }
+    assert_eq!(learner.target.forward(&batch.next_observations, 2).unwrap(), &before[..]);
+    let online: Vec<f32> = learner.online.forward(&batch.next_observations, 2).unwrap().to_vec();
+    assert_ne!(online, before);
+    learner.sync_target();
+    assert_eq!(learner.target.forward(&batch.next_observations, 2).unwrap(), &online[..]);
+}
+
+#[test]
+fn a_non_finite_loss_stops_the_update_before_it_touches_the_weights() {
+    let batch = terminal_batch(&[f32::NAN, 0.0]);
+    let mut learner = Learner::from_config(ModelConfig::hybrid(4, 4, 3), 3, config(1e-3, 1.0)).unwrap();
+    let weights: Vec<f32> = learner.online.params()[0].value.clone();
+    let err = learner.update(&batch).unwrap_err();
+    assert!(matches!(err, TrainError::NonFiniteLoss { update: 1, .. }), "{err}");
+    assert!(err.to_string().contains("at update 1"));
+    assert_eq!(learner.online.params()[0].value, weights);
+}
