@@ -5,9 +5,13 @@
 //! It reads and writes bytes, never files, and knows no emulator and no browser.
 //!
 //! - [`circuit`]: the paper's parametrized quantum circuit, simulated exactly, with adjoint and
-//!   parameter-shift gradients.
-//! - [`rng`]: the seeded random number generator every component draws from.
+//!   parameter-shift gradients;
+//! - [`layers`], [`model`]: the layers with their backward passes and the paper's three Q-networks;
+//! - [`optim`], [`dqn`]: Adam with per-group learning rates, the replay memory and the DQN update;
+//! - [`checkpoint`]: weights and their description as safetensors bytes;
+//! - [`observation`], [`linalg`], [`rng`]: frame stacks, matrix products, the seeded generator.
 
+pub mod checkpoint;
 pub mod circuit;
 pub mod dqn;
 pub mod layers;

@@ -34,6 +34,16 @@ pub enum ModelKind {
     Mnih,
 }
 
+impl ModelKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::Hybrid => "hybrid",
+            ModelKind::Classical => "classical",
+            ModelKind::Mnih => "mnih",
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum LatentActivation {
@@ -69,6 +79,10 @@ impl ModelConfig {
     }
     fn of(kind: ModelKind, qubits: usize, layers: usize, actions: usize) -> Self {
         Self { kind, qubits, layers, actions, latent_activation: LatentActivation::Linear, circuit_gradient: CircuitGradient::Adjoint }
+    }
+    /// One line naming the architecture, e.g. `hybrid n=4 L=4 actions=3`.
+    pub fn describe(&self) -> String {
+        format!("{} n={} L={} actions={}", self.kind.name(), self.qubits, self.layers, self.actions)
     }
     pub fn latent_features(&self) -> usize {
         self.qubits * self.layers

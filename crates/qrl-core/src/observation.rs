@@ -60,3 +60,38 @@ mod tests {
         assert_eq!(obs, [9; 8]);
     }
 }
+
+/// The preprocessing a model was trained with (SPEC.md, "Environment"); stored in checkpoints and
+/// recordings so that a model is never fed frames prepared another way.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Preprocessing {
+    /// Emulator frames per agent step; the action repeats, the rewards add up.
+    pub frame_skip: u32,
+    /// Grayscale screens max-pooled over the last this-many frames of a step.
+    pub max_pool: u32,
+    /// Side of the square the 210x160 grayscale screen is area-resized to.
+    pub screen_size: u32,
+    /// Frames stacked into one observation, newest last.
+    pub frame_stack: u32,
+    /// Random no-op steps after reset (0: none).
+    pub noop_max: u32,
+    /// Probability that the emulator repeats the previous action (0: no sticky actions).
+    pub repeat_action_probability: f32,
+    /// Whether losing a life ends an episode.
+    pub terminal_on_life_loss: bool,
+}
+
+impl Default for Preprocessing {
+    fn default() -> Self {
+        Self {
+            frame_skip: 4,
+            max_pool: 2,
+            screen_size: 84,
+            frame_stack: STACK as u32,
+            noop_max: 0,
+            repeat_action_probability: 0.0,
+            terminal_on_life_loss: false,
+        }
+    }
+}
