@@ -3,6 +3,9 @@
 use anyhow::Result;
 use clap::{Args, Subcommand};
 use qrl_core::circuit::{Circuit, Workspace};
+use qrl_core::dqn::{Batch, Learner, UpdateConfig};
+use qrl_core::model::{ModelConfig, OBS_LEN};
+use qrl_core::optim::{AdamConfig, LearningRates};
 use qrl_core::rng::Rng;
 use serde_json::json;
 use std::time::{Duration, Instant};
@@ -17,11 +20,15 @@ pub struct BenchArgs {
 enum BenchWhat {
     /// Forward and forward+backward of the circuit for a batch of 64, at (n, L) = (4, 4) and (6, 6)
     Circuit,
+    /// One DQN update (target forward on s', online forward and backward on s, Adam) at batch 32
+    /// and 64, and the action-selection forward pass at batch 1, for q-baseline and c-baseline
+    Model,
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
     match args.what {
         BenchWhat::Circuit => bench_circuit(),
+        BenchWhat::Model => bench_model(),
     }
 }
 
@@ -69,4 +76,42 @@ fn bench_circuit() -> Result<()> {
 /// Microsecond resolution is all a median of wall times can honestly claim.
 pub fn round_ms(ms: f64) -> f64 {
     (ms * 1e3).round() / 1e3
+}
+
+fn random_batch(rng: &mut Rng, size: usize) -> Batch {
+    let mut bytes = |n: usize| (0..n).map(|_| rng.below(256) as u8).collect::<Vec<u8>>();
+    let (observations, next_observations) = (bytes(size * OBS_LEN), bytes(size * OBS_LEN));
+    Batch {
+        observations,
+        next_observations,
+        actions: (0..size).map(|b| b % 3).collect(),
+        rewards: (0..size).map(|b| (b % 3) as f32 - 1.0).collect(),
+        dones: (0..size).map(|b| b % 10 == 0).collect(),
+    }
+}
+
+fn bench_model() -> Result<()> {
+    let mut rng = Rng::seed(0);
+    let update = UpdateConfig {
+        gamma: 0.99,
+        reward_scale: 1.0,
+        learning_rates: LearningRates::uniform(2.5e-4),
+        adam: AdamConfig::default(),
+    };
+    for (name, model) in [("q-baseline", ModelConfig::hybrid(4, 4, 3)), ("c-baseline", ModelConfig::classical(4, 4, 3))] {
+        let mut learner = Learner::from_config(model, 0, update.clone())?;
+        for size in [32, 64] {
+            let batch = random_batch(&mut rng, size);
+            let ms = median_ms(|| {
+                learner.update(&batch).unwrap();
+            });
+            println!("{}", json!({"name": "train_step", "model": name, "batch": size, "ms": round_ms(ms)}));
+        }
+        let one = random_batch(&mut rng, 1);
+        let ms = median_ms(|| {
+            learner.online.forward(&one.observations, 1).unwrap();
+        });
+        println!("{}", json!({"name": "forward", "model": name, "batch": 1, "ms": round_ms(ms)}));
+    }
+    Ok(())
 }

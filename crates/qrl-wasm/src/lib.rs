@@ -4,7 +4,8 @@
 //! runs and returns the result in a shape JavaScript can draw. Every failure reaches JavaScript
 //! as an exception whose message names the problem; nothing panics.
 
-use qrl_core::circuit;
+use qrl_core::model::{QNetwork, OBS_LEN};
+use qrl_core::{checkpoint, circuit};
 use wasm_bindgen::prelude::*;
 
 fn to_js<T: serde::Serialize>(value: &T) -> Result<JsValue, JsError> {
@@ -65,5 +66,56 @@ impl Circuit {
     /// The text diagram `train circuit draw` prints.
     pub fn diagram(&self) -> String {
         circuit::draw(&self.inner)
+    }
+}
+
+/// A Q-network loaded from checkpoint bytes, as the trainer wrote them.
+#[wasm_bindgen]
+pub struct Model {
+    net: QNetwork,
+    info: checkpoint::CheckpointInfo,
+}
+
+#[wasm_bindgen]
+impl Model {
+    /// Loads a checkpoint; a damaged or foreign file throws an Error that says what is wrong.
+    #[wasm_bindgen(js_name = fromCheckpoint)]
+    pub fn from_checkpoint(bytes: &[u8]) -> Result<Model, JsError> {
+        let (net, info) = checkpoint::load(bytes)?;
+        Ok(Model { net, info })
+    }
+
+    /// `{model: {kind, qubits, layers, actions, ...}, game, preprocessing, step, seed}`.
+    #[wasm_bindgen(getter)]
+    pub fn info(&self) -> Result<JsValue, JsError> {
+        to_js(&self.info)
+    }
+
+    #[wasm_bindgen(getter, js_name = parameterCount)]
+    pub fn parameter_count(&self) -> usize {
+        self.net.parameter_count()
+    }
+
+    /// Q-values of one observation (`84 * 84 * 4` bytes, frames on the last axis, newest last).
+    pub fn forward(&mut self, observation: &[u8]) -> Result<Vec<f32>, JsError> {
+        if observation.len() != OBS_LEN {
+            return Err(JsError::new(&format!("an observation has {OBS_LEN} bytes, got {}", observation.len())));
+        }
+        Ok(self.net.forward(observation, 1)?.to_vec())
+    }
+
+    /// The last forward pass's latent features (the circuit's encoding angles for a hybrid model).
+    pub fn latent(&self) -> Vec<f32> {
+        self.net.latent().to_vec()
+    }
+
+    /// The last forward pass's <Z_i> of every qubit (empty for a classical model).
+    pub fn expectations(&self) -> Vec<f64> {
+        self.net.expectations().map(<[f64]>::to_vec).unwrap_or_default()
+    }
+
+    /// The model as checkpoint bytes, loadable by `train eval` and by this page.
+    pub fn checkpoint(&self) -> Vec<u8> {
+        checkpoint::save(&self.net, &self.info)
     }
 }

@@ -2,7 +2,7 @@
 //! that the native tests check, through the bindings JavaScript calls.
 #![cfg(target_arch = "wasm32")]
 
-use qrl_wasm::Circuit;
+use qrl_wasm::{Circuit, Model};
 use serde::Deserialize;
 use wasm_bindgen_test::*;
 
@@ -69,4 +69,38 @@ fn bad_arguments_are_exceptions_not_panics() {
     let circuit = Circuit::new(2, 1).unwrap();
     assert!(circuit.evaluate(&[0.0; 3], &[0.0; 2]).is_err());
     assert!(circuit.evaluate(&[0.0; 12], &[f64::NAN, 0.0]).is_err());
+}
+
+const PARITY_CHECKPOINT: &[u8] = include_bytes!("../../../tests/fixtures/parity-hybrid.safetensors");
+const PARITY_VALUES: &str = include_str!("../../../tests/fixtures/parity-hybrid.json");
+
+#[derive(Deserialize)]
+struct Parity {
+    q_values: Vec<f64>,
+    latent: Vec<f64>,
+    expectations: Vec<f64>,
+}
+
+#[wasm_bindgen_test]
+fn a_checkpoint_gives_the_native_q_values_in_the_browser() {
+    let parity: Parity = serde_json::from_str(PARITY_VALUES).unwrap();
+    let mut model = Model::from_checkpoint(PARITY_CHECKPOINT).unwrap();
+    assert_eq!(model.parameter_count(), 128_251);
+    let observation: Vec<u8> = (0..84 * 84 * 4).map(|i| (i * 31 % 251) as u8).collect();
+    let q: Vec<f64> = model.forward(&observation).unwrap().into_iter().map(f64::from).collect();
+    let latent: Vec<f64> = model.latent().into_iter().map(f64::from).collect();
+    assert!(max_abs_diff(&q, &parity.q_values) <= 1e-5, "{q:?} vs native {:?}", parity.q_values);
+    assert!(max_abs_diff(&latent, &parity.latent) <= 1e-5);
+    assert!(max_abs_diff(&model.expectations(), &parity.expectations) <= 1e-5);
+    // What the page would download loads again to the same model.
+    let mut again = Model::from_checkpoint(&model.checkpoint()).unwrap();
+    assert_eq!(again.forward(&observation).unwrap(), model.forward(&observation).unwrap());
+}
+
+#[wasm_bindgen_test]
+fn damaged_checkpoints_are_exceptions_not_panics() {
+    assert!(Model::from_checkpoint(&PARITY_CHECKPOINT[..1000]).is_err());
+    assert!(Model::from_checkpoint(b"not a checkpoint").is_err());
+    let mut model = Model::from_checkpoint(PARITY_CHECKPOINT).unwrap();
+    assert!(model.forward(&[0u8; 10]).is_err());
 }
