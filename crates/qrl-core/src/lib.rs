@@ -8,8 +8,10 @@
 //!   parameter-shift gradients;
 //! - [`layers`], [`model`]: the layers with their backward passes and the paper's three Q-networks;
 //! - [`optim`], [`dqn`]: Adam with per-group learning rates, the replay memory and the DQN update;
+//! - [`preprocess`]: Atari screens to 84x84 frames, bit-identical to the authors' OpenCV pipeline;
 //! - [`checkpoint`]: weights and their description as safetensors bytes;
-//! - [`observation`], [`linalg`], [`rng`]: frame stacks, matrix products, the seeded generator.
+//! - [`observation`], [`linalg`], [`rng`], [`npy`]: frame stacks, matrix products, the seeded
+//!   generator, NumPy arrays.
 
 pub mod checkpoint;
 pub mod circuit;
@@ -17,6 +19,8 @@ pub mod dqn;
 pub mod layers;
 pub mod linalg;
 pub mod model;
+pub mod npy;
 pub mod observation;
 pub mod optim;
+pub mod preprocess;
 pub mod rng;
