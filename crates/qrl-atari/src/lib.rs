@@ -1,7 +1,212 @@
-//! The paper's Atari environment: the Arcade Learning Environment (ALE 0.6 through `ale-sys`, with the
-//! ROMs the `ale` crate bundles) driven exactly as the authors' `*NoFrameskip-v4` + `AtariPreprocessing`
-//! stack drives it. Native only; the frame preprocessing itself lives in `qrl-core` so that the browser
-//! runs the same code.
+//! The paper's Atari environment: the Arcade Learning Environment (ALE 0.6 through `ale-sys`, with
+//! the ROMs the `ale` crate bundles) driven as the authors' `*NoFrameskip-v4` +
+//! `AtariPreprocessing(noop_max=0, frame_skip=4, screen_size=84, terminal_on_life_loss=False)` did:
 //!
-//! This crate is filled in by the trainer issue; it exists now so that the dependency direction
-//! `qrl-train -> qrl-atari -> qrl-core` is fixed from the start.
+//! - no sticky actions, ALE's own frame skip 1, a fixed random seed;
+//! - each agent step repeats its action for 4 emulator frames and sums their rewards;
+//! - the observation frame is the max-pool of the grey screens of the last two of those frames,
+//!   area-resized to 84x84 (in `qrl-core`, which the browser runs too);
+//! - reset gives the reset screen alone; an episode ends only at game over;
+//! - three actions, NOOP, RIGHT, LEFT (ALE 0, 3, 4);
+//! - Breakout fires automatically after reset and after each lost life that does not end the game:
+//!   one extra 4-frame FIRE step whose frame and reward the agent never sees.
+//!
+//! Rewards are the raw game score; the reward scale is applied by the learner.
+
+use qrl_core::preprocess::{FramePreprocessor, SCREEN_HEIGHT, SCREEN_LEN, SCREEN_WIDTH};
+use serde::{Deserialize, Serialize};
+use std::ffi::CString;
+use std::fmt;
+
+/// ALE action ids of the agent's three actions, in the order of the network's outputs.
+pub const ACTIONS: [i32; 3] = [0, 3, 4];
+pub const ACTION_NAMES: [&str; 3] = ["NOOP", "RIGHT", "LEFT"];
+const FIRE: i32 = 1;
+pub const FRAME_SKIP: usize = 4;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Game {
+    Pong,
+    Breakout,
+}
+
+impl Game {
+    pub const ALL: [Game; 2] = [Game::Pong, Game::Breakout];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Game::Pong => "pong",
+            Game::Breakout => "breakout",
+        }
+    }
+    fn rom(self) -> ale::BundledRom {
+        match self {
+            Game::Pong => ale::BundledRom::Pong,
+            Game::Breakout => ale::BundledRom::Breakout,
+        }
+    }
+    fn auto_fire(self) -> bool {
+        self == Game::Breakout
+    }
+}
+
+impl fmt::Display for Game {
+    fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Game {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Game::ALL.into_iter().find(|g| g.name() == s.to_lowercase()).ok_or_else(|| format!("unknown game {s:?}: use pong or breakout"))
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    #[error("could not write the {0} ROM for the emulator: {1}")]
+    Rom(Game, std::io::Error),
+    #[error("action {0} is not one of the agent's {n} actions", n = ACTIONS.len())]
+    Action(usize),
+}
+
+/// What one agent step returns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    /// Sum of the raw rewards of the step's emulator frames.
+    pub reward: f32,
+    /// The game is over.
+    pub done: bool,
+}
+
+/// One emulator with the paper's wrapper around it.
+pub struct AtariEnv {
+    ale: *mut ale_sys::ALEInterface,
+    game: Game,
+    preprocessor: FramePreprocessor,
+    previous_screen: Vec<u8>,
+    screen: Vec<u8>,
+    frame: Vec<u8>,
+    lives: i32,
+    fresh: bool,
+}
+
+impl AtariEnv {
+    /// A new emulator for `game`, seeded, with ALE's console output silenced.
+    pub fn new(game: Game, seed: i32) -> Result<Self, EnvError> {
+        let dir = tempfile::tempdir().map_err(|e| EnvError::Rom(game, e))?;
+        let rom = game.rom();
+        let path = dir.path().join(rom.filename());
+        std::fs::write(&path, rom.data()).map_err(|e| EnvError::Rom(game, e))?;
+        let key = |k: &str| CString::new(k).expect("no NUL in a key");
+        let path = CString::new(path.to_string_lossy().as_bytes()).expect("no NUL in a temp path");
+        // SAFETY: the ALE C API on a pointer we own; settings are made before loadROM, as ALE requires.
+        let ale = unsafe {
+            ale_sys::setLoggerMode(2); // errors only
+            let ale = ale_sys::ALE_new();
+            ale_sys::setInt(ale, key("random_seed").as_ptr(), seed);
+            ale_sys::setFloat(ale, key("repeat_action_probability").as_ptr(), 0.0);
+            ale_sys::setInt(ale, key("frame_skip").as_ptr(), 1);
+            ale_sys::loadROM(ale, path.as_ptr());
+            ale
+        };
+        let mut env = Self {
+            ale,
+            game,
+            preprocessor: FramePreprocessor::default(),
+            previous_screen: vec![0; SCREEN_LEN],
+            screen: vec![0; SCREEN_LEN],
+            frame: vec![0; 84 * 84],
+            lives: 0,
+            fresh: true,
+        };
+        env.read_screen();
+        Ok(env)
+    }
+
+    pub fn game(&self) -> Game {
+        self.game
+    }
+
+    fn read_screen(&mut self) {
+        std::mem::swap(&mut self.previous_screen, &mut self.screen);
+        // SAFETY: the screen buffer holds 210x160 bytes, what getScreen writes.
+        unsafe {
+            debug_assert_eq!(ale_sys::getScreenWidth(self.ale) as usize * ale_sys::getScreenHeight(self.ale) as usize, SCREEN_WIDTH * SCREEN_HEIGHT);
+            ale_sys::getScreen(self.ale, self.screen.as_mut_ptr());
+        }
+    }
+
+    fn lives_now(&self) -> i32 {
+        // SAFETY: a valid ALE pointer.
+        unsafe { ale_sys::lives(self.ale) }
+    }
+
+    fn game_over(&self) -> bool {
+        // SAFETY: a valid ALE pointer.
+        unsafe { ale_sys::game_over(self.ale) }
+    }
+
+    /// Starts an episode and returns its first 84x84 frame. The first reset uses the state
+    /// loadROM left (as ale-py's reset does); later ones restart the game.
+    pub fn reset(&mut self) -> &[u8] {
+        if !self.fresh {
+            // SAFETY: a valid ALE pointer.
+            unsafe { ale_sys::reset_game(self.ale) };
+            self.read_screen();
+        }
+        self.fresh = false;
+        self.preprocessor.frame(&self.screen, &self.screen, &mut self.frame);
+        self.lives = self.lives_now();
+        if self.game.auto_fire() {
+            self.repeat(FIRE);
+        }
+        &self.frame
+    }
+
+    /// Repeats an ALE action for the frame skip; returns the reward sum and the pooled frame.
+    fn repeat(&mut self, action: i32) -> (f32, bool) {
+        let mut reward = 0;
+        for _ in 0..FRAME_SKIP {
+            // SAFETY: a valid ALE pointer and a legal action id.
+            reward += unsafe { ale_sys::act(self.ale, action) };
+            self.read_screen();
+            if self.game_over() {
+                break;
+            }
+        }
+        (reward as f32, self.game_over())
+    }
+
+    /// One agent step with action index `action` (0 NOOP, 1 RIGHT, 2 LEFT).
+    pub fn step(&mut self, action: usize) -> Result<Step, EnvError> {
+        let ale_action = *ACTIONS.get(action).ok_or(EnvError::Action(action))?;
+        let (reward, done) = self.repeat(ale_action);
+        self.preprocessor.frame(&self.previous_screen, &self.screen, &mut self.frame);
+        let lives = self.lives_now();
+        if self.game.auto_fire() && !done && lives < self.lives {
+            self.repeat(FIRE);
+        }
+        self.lives = lives;
+        Ok(Step { reward, done })
+    }
+
+    /// The agent's 84x84 frame of the last reset or step.
+    pub fn frame(&self) -> &[u8] {
+        &self.frame
+    }
+
+    /// The emulator's last screen as 210x160 palette indices (what recordings store).
+    pub fn screen(&self) -> &[u8] {
+        &self.screen
+    }
+}
+
+impl Drop for AtariEnv {
+    fn drop(&mut self) {
+        // SAFETY: the pointer came from ALE_new and is freed once.
+        unsafe { ale_sys::ALE_del(self.ale) };
+    }
+}
