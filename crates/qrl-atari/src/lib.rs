@@ -81,6 +81,17 @@ pub struct Step {
     pub done: bool,
 }
 
+/// A snapshot of an environment, from [`AtariEnv::save_state`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvState {
+    pub emulator: Vec<u8>,
+    pub previous_screen: Vec<u8>,
+    pub screen: Vec<u8>,
+    pub frame: Vec<u8>,
+    pub lives: i32,
+    pub fresh: bool,
+}
+
 /// One emulator with the paper's wrapper around it.
 pub struct AtariEnv {
     ale: *mut ale_sys::ALEInterface,
@@ -196,6 +207,45 @@ impl AtariEnv {
     /// The agent's 84x84 frame of the last reset or step.
     pub fn frame(&self) -> &[u8] {
         &self.frame
+    }
+
+    /// Everything needed to continue this episode exactly: the emulator's system state (RAM,
+    /// CPU, TIA and its pseudo-random generator) and the wrapper's own.
+    pub fn save_state(&self) -> EnvState {
+        // SAFETY: cloneSystemState returns a new state we encode and then delete.
+        let emulator = unsafe {
+            let state = ale_sys::cloneSystemState(self.ale);
+            let len = ale_sys::encodeStateLen(state).max(0) as usize;
+            let mut bytes = vec![0u8; len];
+            ale_sys::encodeState(state, bytes.as_mut_ptr() as *mut _, len as i32);
+            ale_sys::deleteState(state);
+            bytes
+        };
+        EnvState {
+            emulator,
+            previous_screen: self.previous_screen.clone(),
+            screen: self.screen.clone(),
+            frame: self.frame.clone(),
+            lives: self.lives,
+            fresh: self.fresh,
+        }
+    }
+
+    /// Continues from a saved state of an environment of the same game. The caller vouches for
+    /// the bytes (a checksum guards them on disk): ALE cannot validate a serialized state.
+    pub fn restore_state(&mut self, state: &EnvState) {
+        assert_eq!(state.screen.len(), SCREEN_LEN);
+        // SAFETY: decodeState reads exactly `len` bytes; the decoded state is deleted after use.
+        unsafe {
+            let decoded = ale_sys::decodeState(state.emulator.as_ptr() as *const _, state.emulator.len() as i32);
+            ale_sys::restoreSystemState(self.ale, decoded);
+            ale_sys::deleteState(decoded);
+        }
+        self.previous_screen.clone_from(&state.previous_screen);
+        self.screen.clone_from(&state.screen);
+        self.frame.clone_from(&state.frame);
+        self.lives = state.lives;
+        self.fresh = state.fresh;
     }
 
     /// The emulator's last screen as 210x160 palette indices (what recordings store).

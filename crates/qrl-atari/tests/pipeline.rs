@@ -54,3 +54,33 @@ fn breakout_fires_by_itself_and_ends_at_game_over() {
     assert_eq!(env.frame(), &first[..], "a new episode starts from the same screen");
     assert!(env.step(3).is_err());
 }
+
+#[test]
+fn a_saved_state_continues_the_episode_exactly() {
+    let mut env = AtariEnv::new(Game::Breakout, 3).unwrap();
+    env.reset();
+    let action = |k: usize| (k * 7 + k / 5) % 3;
+    for k in 0..60 {
+        assert!(!env.step(action(k)).unwrap().done);
+    }
+    let state = env.save_state();
+    // (reward, done, a checksum of the frame) for the rest of the episode.
+    let play = |env: &mut AtariEnv| {
+        let mut trace = Vec::new();
+        for k in 60..2_000 {
+            let step = env.step(action(k)).unwrap();
+            trace.push((step.reward, step.done, env.frame().iter().map(|&b| b as u64).sum::<u64>()));
+            if step.done {
+                break;
+            }
+        }
+        trace
+    };
+    let original = play(&mut env);
+    let mut other = AtariEnv::new(Game::Breakout, 99).unwrap();
+    other.restore_state(&state);
+    let resumed = play(&mut other);
+    assert!(original.len() > 20 && original.last().unwrap().1, "the episode should end");
+    let first_difference = original.iter().zip(&resumed).position(|(a, b)| a != b);
+    assert_eq!((first_difference, resumed.len()), (None, original.len()), "the resumed episode diverges");
+}
