@@ -84,3 +84,40 @@ fn a_saved_state_continues_the_episode_exactly() {
     let first_difference = original.iter().zip(&resumed).position(|(a, b)| a != b);
     assert_eq!((first_difference, resumed.len()), (None, original.len()), "the resumed episode diverges");
 }
+
+#[test]
+fn a_saved_state_carries_over_into_the_next_episode() {
+    let action = |k: usize| (k * 7 + k / 5) % 3;
+    let play_on = |env: &mut AtariEnv| {
+        let mut trace = Vec::new();
+        for episode in 0..2 {
+            for k in 0..3000 {
+                let step = env.step(action(k)).unwrap();
+                trace.push((episode, step.reward, env.frame().iter().map(|&b| b as u64).sum::<u64>()));
+                if step.done {
+                    break;
+                }
+            }
+            env.reset();
+        }
+        trace
+    };
+    let mut env = AtariEnv::new(Game::Breakout, 3).unwrap();
+    env.reset();
+    for k in 0..3000 {
+        if env.step(action(k)).unwrap().done {
+            break;
+        }
+    }
+    env.reset();
+    for k in 0..40 {
+        env.step(action(k)).unwrap();
+    }
+    let state = env.save_state();
+    let original = play_on(&mut env);
+    let mut other = AtariEnv::new(Game::Breakout, 3).unwrap();
+    other.restore_state(&state);
+    let resumed = play_on(&mut other);
+    let first_difference = original.iter().zip(&resumed).position(|(a, b)| a != b);
+    assert_eq!(first_difference.map(|i| original[i].0), None, "diverges in episode (0: the saved one, 1: the next)");
+}

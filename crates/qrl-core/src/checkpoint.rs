@@ -11,11 +11,11 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 
-/// The metadata key that marks our checkpoints, and the version of their layout.
-const FORMAT_KEY: &str = "qrl.format";
+/// The one metadata key of our checkpoints (one key, so that the header's bytes do not depend on
+/// a hash map's order and the same weights always give the same file). Its value is JSON:
+/// `{"format": "qrl-checkpoint", "version": 1, "info": {...}}`.
+const METADATA_KEY: &str = "qrl.checkpoint";
 const FORMAT_NAME: &str = "qrl-checkpoint";
-const VERSION_KEY: &str = "qrl.version";
-const CONFIG_KEY: &str = "qrl.config";
 pub const CHECKPOINT_VERSION: u32 = 1;
 
 /// What a checkpoint says about its weights.
@@ -35,7 +35,7 @@ pub struct CheckpointInfo {
 pub enum CheckpointError {
     #[error("not a readable checkpoint (truncated or corrupt safetensors): {0}")]
     Unreadable(String),
-    #[error("a safetensors file, but not a checkpoint of this project (no \"{FORMAT_KEY}\" metadata)")]
+    #[error("a safetensors file, but not a checkpoint of this project (no \"{METADATA_KEY}\" metadata)")]
     NotOurs,
     #[error("checkpoint format version {found} is newer than this build reads (up to {CHECKPOINT_VERSION}); update the program")]
     FutureVersion { found: String },
@@ -68,30 +68,24 @@ pub fn save(net: &QNetwork, info: &CheckpointInfo) -> Vec<u8> {
     let views = bytes.iter().map(|(name, shape, data)| {
         (name.as_str(), TensorView::new(Dtype::F32, shape.clone(), data).expect("shape matches data"))
     });
-    let metadata = HashMap::from([
-        (FORMAT_KEY.to_string(), FORMAT_NAME.to_string()),
-        (VERSION_KEY.to_string(), CHECKPOINT_VERSION.to_string()),
-        (CONFIG_KEY.to_string(), serde_json::to_string(info).expect("info serialises")),
-    ]);
+    let header = serde_json::json!({"format": FORMAT_NAME, "version": CHECKPOINT_VERSION, "info": info});
+    let metadata = HashMap::from([(METADATA_KEY.to_string(), header.to_string())]);
     safetensors::serialize(views, Some(metadata)).expect("serialising tensors in memory cannot fail")
 }
 
 /// Reads the metadata alone (cheap: the header).
 pub fn read_info(bytes: &[u8]) -> Result<CheckpointInfo, CheckpointError> {
     let (_, metadata) = SafeTensors::read_metadata(bytes).map_err(|e| CheckpointError::Unreadable(e.to_string()))?;
-    let empty = HashMap::new();
-    let meta = metadata.metadata().as_ref().unwrap_or(&empty);
-    if meta.get(FORMAT_KEY).map(String::as_str) != Some(FORMAT_NAME) {
+    let json = metadata.metadata().as_ref().and_then(|m| m.get(METADATA_KEY)).ok_or(CheckpointError::NotOurs)?;
+    let header: serde_json::Value = serde_json::from_str(json).map_err(|e| CheckpointError::Info(e.to_string()))?;
+    if header["format"] != FORMAT_NAME {
         return Err(CheckpointError::NotOurs);
     }
-    let version = meta.get(VERSION_KEY).cloned().unwrap_or_default();
-    match version.parse::<u32>() {
-        Ok(v) if v <= CHECKPOINT_VERSION => {}
-        Ok(_) => return Err(CheckpointError::FutureVersion { found: version }),
-        Err(_) => return Err(CheckpointError::Info(format!("version \"{version}\" is not a number"))),
+    match header["version"].as_u64() {
+        Some(v) if v <= CHECKPOINT_VERSION as u64 => {}
+        _ => return Err(CheckpointError::FutureVersion { found: header["version"].to_string() }),
     }
-    let json = meta.get(CONFIG_KEY).ok_or_else(|| CheckpointError::Info(format!("no \"{CONFIG_KEY}\" entry")))?;
-    let info: CheckpointInfo = serde_json::from_str(json).map_err(|e| CheckpointError::Info(e.to_string()))?;
+    let info: CheckpointInfo = serde_json::from_value(header["info"].clone()).map_err(|e| CheckpointError::Info(e.to_string()))?;
     info.model.validate().map_err(|e| CheckpointError::Info(e.to_string()))?;
     Ok(info)
 }

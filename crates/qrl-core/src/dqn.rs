@@ -106,7 +106,11 @@ pub enum ReplayError {
     Empty,
     #[error("a step was added before any episode was started")]
     NoEpisode,
+    #[error("not a saved replay memory: {0}")]
+    Corrupt(String),
 }
+
+const REPLAY_MAGIC: &[u8; 8] = b"QRLRPLY1";
 
 impl ReplayMemory {
     /// Room for `capacity` frames (each transition needs one, each episode one more for its first frame).
@@ -196,6 +200,53 @@ impl ReplayMemory {
             return None;
         }
         Some((self.stack_slots(age - 1)?, self.stack_slots(age)?))
+    }
+
+    /// The memory as bytes: a magic, the sizes, then every array (raw; compress them outside).
+    pub fn write_to(&self, out: &mut impl std::io::Write) -> std::io::Result<()> {
+        out.write_all(REPLAY_MAGIC)?;
+        for n in [self.capacity, self.frame_len, self.next, self.len] {
+            out.write_all(&(n as u64).to_le_bytes())?;
+        }
+        out.write_all(&self.frames)?;
+        out.write_all(&self.actions)?;
+        for r in &self.rewards {
+            out.write_all(&r.to_le_bytes())?;
+        }
+        let flags: Vec<u8> = self.dones.iter().zip(&self.starts).map(|(&d, &s)| d as u8 | (s as u8) << 1).collect();
+        out.write_all(&flags)
+    }
+
+    /// Reads what [`ReplayMemory::write_to`] wrote, checking every size.
+    pub fn read_from(input: &mut impl std::io::Read) -> Result<Self, ReplayError> {
+        let corrupt = |what: &str| ReplayError::Corrupt(what.to_string());
+        let mut magic = [0u8; 8];
+        input.read_exact(&mut magic).map_err(|_| corrupt("too short"))?;
+        if &magic != REPLAY_MAGIC {
+            return Err(corrupt("wrong magic"));
+        }
+        let mut sizes = [0usize; 4];
+        for n in &mut sizes {
+            let mut b = [0u8; 8];
+            input.read_exact(&mut b).map_err(|_| corrupt("truncated header"))?;
+            *n = u64::from_le_bytes(b) as usize;
+        }
+        let [capacity, frame_len, next, len] = sizes;
+        if capacity == 0 || frame_len == 0 || next >= capacity || len > capacity || capacity.saturating_mul(frame_len) > 1 << 34 {
+            return Err(corrupt("impossible sizes"));
+        }
+        let mut memory = Self::new(capacity, frame_len);
+        let mut rewards = vec![0u8; capacity * 4];
+        let mut flags = vec![0u8; capacity];
+        for buffer in [&mut memory.frames, &mut memory.actions, &mut rewards, &mut flags] {
+            input.read_exact(buffer).map_err(|_| corrupt("truncated data"))?;
+        }
+        memory.rewards = rewards.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        memory.dones = flags.iter().map(|f| f & 1 != 0).collect();
+        memory.starts = flags.iter().map(|f| f & 2 != 0).collect();
+        memory.next = next;
+        memory.len = len;
+        Ok(memory)
     }
 
     /// A minibatch drawn uniformly from the stored transitions, written into `batch` (reused).
@@ -409,6 +460,19 @@ mod tests {
         m.push(0, 0.0, true, &[2]).unwrap();
         assert_eq!(m.push(0, 0.0, false, &[3]), Err(ReplayError::NoEpisode), "after a terminal step");
         assert!(m.sample(&mut Rng::seed(0), 1, &mut batch).is_ok());
+    }
+
+    #[test]
+    fn replay_round_trips_through_bytes_and_rejects_damage() {
+        let m = memory_with_two_episodes(4);
+        let mut bytes = Vec::new();
+        m.write_to(&mut bytes).unwrap();
+        assert_eq!(ReplayMemory::read_from(&mut &bytes[..]).unwrap(), m);
+        for cut in 0..bytes.len() {
+            assert!(ReplayMemory::read_from(&mut &bytes[..cut]).is_err(), "cut at {cut}");
+        }
+        bytes[0] = b'X';
+        assert_eq!(ReplayMemory::read_from(&mut &bytes[..]), Err(ReplayError::Corrupt("wrong magic".into())));
     }
 
     #[test]

@@ -33,6 +33,14 @@ impl FrameStack {
         self.frames.rotate_left(1);
         self.frames[STACK - 1].copy_from_slice(frame);
     }
+    /// The four frames, oldest first (what a resumable run saves).
+    pub fn frames(&self) -> &[Vec<u8>] {
+        &self.frames
+    }
+    /// A stack of the given frames, oldest first.
+    pub fn from_frames(frames: Vec<Vec<u8>>) -> Option<Self> {
+        (frames.len() == STACK && frames.iter().all(|f| f.len() == frames[0].len())).then_some(Self { frames })
+    }
     pub fn newest(&self) -> &[u8] {
         &self.frames[STACK - 1]
     }

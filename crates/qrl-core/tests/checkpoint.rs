@@ -49,6 +49,13 @@ fn every_model_round_trips_exactly() {
 }
 
 #[test]
+fn the_same_weights_always_give_the_same_bytes() {
+    let (_, a) = hybrid_checkpoint();
+    let (_, b) = hybrid_checkpoint();
+    assert!(a == b, "two saves of one model differ");
+}
+
+#[test]
 fn tensors_are_named_and_shaped_like_the_authors_keras_model() {
     let (_, bytes) = hybrid_checkpoint();
     let st = SafeTensors::deserialize(&bytes).unwrap();
@@ -76,18 +83,22 @@ fn foreign_future_and_damaged_metadata_are_named() {
     let (_, bytes) = hybrid_checkpoint();
     let plain = rewrite(&bytes, |_, meta| meta.clear());
     assert_eq!(load(&plain).unwrap_err(), CheckpointError::NotOurs);
-    let future = rewrite(&bytes, |_, meta| {
-        meta.insert("qrl.version".into(), "2".into());
-    });
-    assert!(matches!(load(&future).unwrap_err(), CheckpointError::FutureVersion { .. }));
-    let garbled = rewrite(&bytes, |_, meta| {
-        meta.insert("qrl.config".into(), "{\"model\": 3}".into());
-    });
+    let edit_header = |edit: &dyn Fn(&mut serde_json::Value)| {
+        rewrite(&bytes, |_, meta| {
+            let mut header: serde_json::Value = serde_json::from_str(&meta["qrl.checkpoint"]).unwrap();
+            edit(&mut header);
+            meta.insert("qrl.checkpoint".into(), header.to_string());
+        })
+    };
+    let future = edit_header(&|h| h["version"] = 2.into());
+    assert_eq!(load(&future).unwrap_err().to_string(), "checkpoint format version 2 is newer than this build reads (up to 1); update the program");
+    let garbled = edit_header(&|h| h["info"]["model"] = 3.into());
     assert!(matches!(load(&garbled).unwrap_err(), CheckpointError::Info(_)));
-    let zero_qubits = rewrite(&bytes, |_, meta| {
-        let text = meta["qrl.config"].replace("\"qubits\":4", "\"qubits\":0");
-        meta.insert("qrl.config".into(), text);
+    let not_json = rewrite(&bytes, |_, meta| {
+        meta.insert("qrl.checkpoint".into(), "{oops".into());
     });
+    assert!(matches!(load(&not_json).unwrap_err(), CheckpointError::Info(_)));
+    let zero_qubits = edit_header(&|h| h["info"]["model"]["qubits"] = 0.into());
     let err = load(&zero_qubits).unwrap_err();
     assert!(err.to_string().contains("qubits must be between 1 and 12"), "{err}");
 }

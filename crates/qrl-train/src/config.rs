@@ -124,7 +124,7 @@ impl TrainConfig {
 
     /// Range checks, each naming the key.
     pub fn validate(&self) -> Result<()> {
-        self.model_config().validate().context("model")?;
+        self.model_config().validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         let positive = [
             ("total_steps", self.total_steps),
             ("train_every", self.train_every),
@@ -229,7 +229,17 @@ pub fn resolve(game: Game, preset: &str, file: Option<&str>, flags: &Table) -> R
     }
     merge(&mut table, flags.clone());
     let text = toml::to_string(&table).expect("a table serialises");
-    let config: TrainConfig = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}", e.message().trim()))?;
+    let config: TrainConfig = toml::from_str(&text).map_err(|e| {
+        // Name the offending key: quote the line of the merged config the error points into.
+        let line = e.span().and_then(|span| {
+            let start = text[..span.start].rfind('\n').map_or(0, |i| i + 1);
+            text[start..].lines().next().map(str::trim)
+        });
+        match line {
+            Some(line) if !line.is_empty() => anyhow::anyhow!("{line}: {}", e.message().trim()),
+            _ => anyhow::anyhow!("{}", e.message().trim()),
+        }
+    })?;
     config.validate()?;
     Ok(config)
 }
@@ -267,7 +277,7 @@ mod tests {
         assert!(err("batch_sise = 3").contains("unknown field `batch_sise`"), "{}", err("batch_sise = 3"));
         assert!(err("total_steps = -5").contains("total_steps"), "{}", err("total_steps = -5"));
         assert_eq!(err("lr.pqc = 0.0"), "lr.pqc must be a positive number, got 0");
-        assert_eq!(err("qubits = 0"), "model: invalid model config: qubits must be between 1 and 12, got 0".replace("invalid model config: ", ""));
+        assert_eq!(err("qubits = 0"), "circuit: qubits must be between 1 and 12, got 0");
         assert!(err("gamma = 1.5").contains("gamma must be between 0 and 1"));
         assert!(err("game = \"breakout\"").contains("the run is for pong"));
         let unknown = resolve(Game::Pong, "q-9", None, &Table::new()).unwrap_err().to_string();

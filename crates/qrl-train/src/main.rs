@@ -6,9 +6,18 @@
 
 mod bench;
 mod circuit_cmd;
+mod config;
+mod eval;
+mod logs;
+mod persist;
+mod run;
 
-use clap::{Parser, Subcommand};
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use qrl_atari::Game;
+use std::path::PathBuf;
 use std::process::ExitCode;
+use toml::{Table, Value};
 
 #[derive(Parser)]
 #[command(
@@ -16,26 +25,262 @@ use std::process::ExitCode;
     version,
     about = "Train, evaluate and inspect the hybrid quantum-classical DQN of \"A quantum-classical \
              reinforcement learning model to play Atari games\"",
-    propagate_version = true
+    long_about = "Train, evaluate and inspect the hybrid quantum-classical DQN of \"A quantum-classical \
+                  reinforcement learning model to play Atari games\".\n\n\
+                  Without a subcommand, trains one run:\n  \
+                  train --game pong --preset q-baseline --seed 1 --out runs/pong-q1\n  \
+                  train --resume runs/pong-q1",
+    propagate_version = true,
+    args_conflicts_with_subcommands = true
 )]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    #[command(flatten)]
+    train: TrainArgs,
 }
 
 #[derive(Subcommand)]
 enum Command {
+    /// Play episodes with a checkpoint and report their returns
+    Eval(eval::EvalArgs),
     /// Evaluate, draw or export the parametrized quantum circuit on its own
     Circuit(circuit_cmd::CircuitArgs),
     /// Measure speed and print the figures as JSON lines
     Bench(bench::BenchArgs),
 }
 
+/// Training a run. Precedence: the preset's values, then --config, then these flags.
+#[derive(Args)]
+struct TrainArgs {
+    /// Game: pong or breakout
+    #[arg(long, value_parser = parse_game)]
+    game: Option<Game>,
+    /// A row of the paper's table: q-baseline, q-1a..q-1f, q-2a..q-2c, c-baseline, c-1a, c-1b, c-2, or mnih
+    #[arg(long, default_value = "q-baseline")]
+    preset: String,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// The run folder (config, CSV logs, TensorBoard events, checkpoints)
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// A TOML file of hyperparameters (the keys of a run's config.toml)
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Continue the run in this folder from its latest checkpoint
+    #[arg(long, conflicts_with_all = ["game", "out", "config", "seed"])]
+    resume: Option<PathBuf>,
+    /// Print the resolved config and the model's parameter count, and stop
+    #[arg(long)]
+    dry_run: bool,
+    /// With --dry-run: print one JSON object
+    #[arg(long)]
+    json: bool,
+    /// Total environment steps of the run
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Hide the progress bar
+    #[arg(long)]
+    quiet: bool,
+    #[command(flatten)]
+    overrides: Overrides,
+}
+
+/// Every hyperparameter, as a flag (see `config.rs` for meanings and defaults).
+#[derive(Args)]
+struct Overrides {
+    /// hybrid, classical or mnih
+    #[arg(long)]
+    model: Option<String>,
+    #[arg(long)]
+    qubits: Option<usize>,
+    #[arg(long)]
+    layers: Option<usize>,
+    /// linear or tanh-pi
+    #[arg(long)]
+    latent_activation: Option<String>,
+    /// adjoint or parameter-shift
+    #[arg(long)]
+    circuit_gradient: Option<String>,
+    #[arg(long)]
+    batch_size: Option<usize>,
+    #[arg(long)]
+    gamma: Option<f64>,
+    #[arg(long)]
+    reward_scale: Option<f64>,
+    #[arg(long)]
+    replay_capacity: Option<usize>,
+    #[arg(long)]
+    warmup_steps: Option<u64>,
+    #[arg(long)]
+    train_every: Option<u64>,
+    #[arg(long)]
+    target_update: Option<u64>,
+    #[arg(long)]
+    epsilon_start: Option<f64>,
+    #[arg(long)]
+    epsilon_end: Option<f64>,
+    #[arg(long)]
+    epsilon_decay: Option<u64>,
+    /// Learning rate of every group (the per-group flags override it)
+    #[arg(long)]
+    lr: Option<f64>,
+    #[arg(long)]
+    lr_conv1: Option<f64>,
+    #[arg(long)]
+    lr_conv2: Option<f64>,
+    #[arg(long)]
+    lr_conv3: Option<f64>,
+    #[arg(long)]
+    lr_pre: Option<f64>,
+    #[arg(long)]
+    lr_pqc: Option<f64>,
+    #[arg(long)]
+    lr_hidden: Option<f64>,
+    /// The final layer's learning rate: the one the paper varies
+    #[arg(long)]
+    lr_post: Option<f64>,
+    #[arg(long)]
+    adam_beta1: Option<f64>,
+    #[arg(long)]
+    adam_beta2: Option<f64>,
+    #[arg(long)]
+    adam_epsilon: Option<f64>,
+    #[arg(long)]
+    log_every: Option<u64>,
+    #[arg(long)]
+    checkpoint_every: Option<u64>,
+    /// Keep the replay memory with checkpoints (true or false)
+    #[arg(long)]
+    save_replay: Option<bool>,
+}
+
+fn parse_game(s: &str) -> Result<Game, String> {
+    s.parse()
+}
+
+impl Overrides {
+    /// The flags that were given, as a TOML layer.
+    fn layer(&self, steps: Option<u64>, seed: Option<u64>) -> Table {
+        let mut t = Table::new();
+        let mut int = |k: &str, v: Option<u64>| {
+            if let Some(v) = v {
+                t.insert(k.into(), Value::Integer(v as i64));
+            }
+        };
+        int("total_steps", steps);
+        int("seed", seed);
+        int("qubits", self.qubits.map(|v| v as u64));
+        int("layers", self.layers.map(|v| v as u64));
+        int("batch_size", self.batch_size.map(|v| v as u64));
+        int("replay_capacity", self.replay_capacity.map(|v| v as u64));
+        int("warmup_steps", self.warmup_steps);
+        int("train_every", self.train_every);
+        int("target_update", self.target_update);
+        int("epsilon_decay", self.epsilon_decay);
+        int("log_every", self.log_every);
+        int("checkpoint_every", self.checkpoint_every);
+        for (k, v) in [("model", &self.model), ("latent_activation", &self.latent_activation), ("circuit_gradient", &self.circuit_gradient)] {
+            if let Some(v) = v {
+                t.insert(k.into(), Value::String(v.clone()));
+            }
+        }
+        for (k, v) in [("gamma", self.gamma), ("reward_scale", self.reward_scale), ("epsilon_start", self.epsilon_start), ("epsilon_end", self.epsilon_end)] {
+            if let Some(v) = v {
+                t.insert(k.into(), Value::Float(v));
+            }
+        }
+        if let Some(v) = self.save_replay {
+            t.insert("save_replay".into(), Value::Boolean(v));
+        }
+        let mut lr = Table::new();
+        let groups = [
+            ("conv1", self.lr_conv1),
+            ("conv2", self.lr_conv2),
+            ("conv3", self.lr_conv3),
+            ("pre", self.lr_pre),
+            ("pqc", self.lr_pqc),
+            ("hidden", self.lr_hidden),
+            ("post", self.lr_post),
+        ];
+        for (group, rate) in groups {
+            if let Some(rate) = rate.or(self.lr) {
+                lr.insert(group.into(), Value::Float(rate));
+            }
+        }
+        if !lr.is_empty() {
+            t.insert("lr".into(), Value::Table(lr));
+        }
+        let mut adam = Table::new();
+        for (k, v) in [("beta1", self.adam_beta1), ("beta2", self.adam_beta2), ("epsilon", self.adam_epsilon)] {
+            if let Some(v) = v {
+                adam.insert(k.into(), Value::Float(v));
+            }
+        }
+        if !adam.is_empty() {
+            t.insert("adam".into(), Value::Table(adam));
+        }
+        t
+    }
+}
+
+fn train(args: TrainArgs) -> Result<()> {
+    let flags = args.overrides.layer(args.steps, args.seed);
+    let (config, dir, resume) = if let Some(dir) = &args.resume {
+        let path = dir.join("config.toml");
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        let mut config = config::TrainConfig::from_toml(&text).with_context(|| format!("{} is not a valid run config", path.display()))?;
+        if !flags.is_empty() {
+            let only_steps = flags.keys().all(|k| k == "total_steps");
+            if !only_steps {
+                bail!("a resumed run keeps its config; only --steps may change it");
+            }
+            config.total_steps = args.steps.unwrap_or(config.total_steps);
+            config.validate()?;
+        }
+        (config, dir.clone(), true)
+    } else {
+        let game = args.game.context("--game is required (pong or breakout), or --resume a run")?;
+        let file = match &args.config {
+            Some(path) => Some(std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?),
+            None => None,
+        };
+        let config = config::resolve(game, &args.preset, file.as_deref(), &flags)?;
+        let dir = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-seed{}", game, config.preset, config.seed)));
+        (config, dir, false)
+    };
+    if args.dry_run {
+        let parameters = qrl_core::model::QNetwork::new(config.model_config(), config.seed)?.parameter_count();
+        if args.json {
+            let mut value = serde_json::to_value(&config)?;
+            value["parameters"] = parameters.into();
+            value["out"] = dir.display().to_string().into();
+            println!("{value}");
+        } else {
+            print!("{}", config.to_toml());
+            println!("# run folder: {}\n# parameters: {parameters}", dir.display());
+        }
+        return Ok(());
+    }
+    let mut run = run::Run::open(config.clone(), &dir, resume)?;
+    let start = run.step();
+    if start > 0 {
+        eprintln!("resuming {} at step {start} of {}", dir.display(), config.total_steps);
+    } else {
+        eprintln!("training {} {} (seed {}) into {}", config.game, config.preset, config.seed, dir.display());
+    }
+    run.train(!args.quiet)?;
+    eprintln!("done: {} steps; checkpoints in {}", run.step(), persist::checkpoints_dir(&dir).display());
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Circuit(args) => circuit_cmd::run(args),
-        Command::Bench(args) => bench::run(args),
+        Some(Command::Eval(args)) => eval::run(args),
+        Some(Command::Circuit(args)) => circuit_cmd::run(args),
+        Some(Command::Bench(args)) => bench::run(args),
+        None => train(cli.train),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

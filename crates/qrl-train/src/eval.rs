@@ -1,0 +1,95 @@
+//! `train eval`: play episodes with a checkpoint's model and report the returns.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use qrl_atari::{AtariEnv, Game, ACTIONS};
+use qrl_core::checkpoint;
+use qrl_core::model::{QNetwork, OBS_LEN};
+use qrl_core::observation::FrameStack;
+use qrl_core::rng::Rng;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// A checkpoint: a model.safetensors file, or a checkpoint folder holding one
+    #[arg(long)]
+    checkpoint: PathBuf,
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Probability of a random action (0: greedy; the paper's training policy ends at 0.01)
+    #[arg(long, default_value_t = 0.0)]
+    epsilon: f64,
+    /// Seeds the emulator and the random actions
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// An episode longer than this many steps is cut (Gymnasium's 108,000 frames)
+    #[arg(long, default_value_t = 27_000)]
+    max_steps: u64,
+    /// Print one JSON object
+    #[arg(long)]
+    json: bool,
+}
+
+/// Reads a model file, or the model file of a checkpoint folder.
+pub fn read_checkpoint(path: &Path) -> Result<(QNetwork, checkpoint::CheckpointInfo)> {
+    let file = if path.is_dir() { path.join(crate::persist::MODEL_FILE) } else { path.to_path_buf() };
+    let bytes = std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
+    checkpoint::load(&bytes).with_context(|| format!("{}", file.display()))
+}
+
+/// The greedy action of `q`, ties to the lowest index.
+pub fn greedy(q: &[f32]) -> usize {
+    q.iter().enumerate().fold(0, |best, (a, &v)| if v > q[best] { a } else { best })
+}
+
+pub fn run(args: EvalArgs) -> Result<()> {
+    let (mut net, info) = read_checkpoint(&args.checkpoint)?;
+    let game: Game = info.game.parse().map_err(anyhow::Error::msg)?;
+    if !(0.0..=1.0).contains(&args.epsilon) {
+        anyhow::bail!("--epsilon must be between 0 and 1, got {}", args.epsilon);
+    }
+    let mut env = AtariEnv::new(game, args.seed as i32)?;
+    let mut rng = Rng::stream(args.seed, "eval");
+    let mut observation = vec![0u8; OBS_LEN];
+    let (mut returns, mut lengths) = (Vec::new(), Vec::new());
+    for episode in 1..=args.episodes {
+        let mut stack = FrameStack::new(env.reset());
+        let (mut total, mut steps) = (0.0f64, 0u64);
+        loop {
+            let action = if rng.uniform() < args.epsilon {
+                rng.below(ACTIONS.len())
+            } else {
+                stack.observation(&mut observation);
+                greedy(net.forward(&observation, 1)?)
+            };
+            let step = env.step(action)?;
+            stack.push(env.frame());
+            total += step.reward as f64;
+            steps += 1;
+            if step.done || steps >= args.max_steps {
+                break;
+            }
+        }
+        if !args.json {
+            println!("episode {episode}: return {total} ({steps} steps)");
+        }
+        returns.push(total);
+        lengths.push(steps);
+    }
+    let n = returns.len().max(1) as f64;
+    let mean = returns.iter().sum::<f64>() / n;
+    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let min = returns.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = returns.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if args.json {
+        let value = json!({
+            "game": game.name(), "checkpoint_step": info.step, "epsilon": args.epsilon,
+            "returns": returns, "lengths": lengths, "mean": mean, "std": std, "min": min, "max": max,
+        });
+        println!("{value}");
+    } else {
+        println!("{} episodes of {game} (checkpoint at step {}, epsilon {}): mean {mean:.2}, std {std:.2}, min {min}, max {max}", returns.len(), info.step, args.epsilon);
+    }
+    Ok(())
+}

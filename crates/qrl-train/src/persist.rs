@@ -1,0 +1,141 @@
+//! Files that survive a crash: every write goes to a temporary file in the same folder, is synced,
+//! and is renamed over its target, so a reader sees the old file or the new one, never half of one.
+//!
+//! A checkpoint is a folder `checkpoints/step-NNNNNNNN/` holding `model.safetensors` (what
+//! `train eval` and the page load), `state.safetensors` (optimiser, target network, RNGs,
+//! counters, the emulator) and, optionally, `replay.bin.gz`. It is written under a temporary name
+//! and renamed when complete; `checkpoints/latest` then points at it.
+
+use anyhow::{Context, Result};
+use std::fs::{self, File};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+pub const MODEL_FILE: &str = "model.safetensors";
+pub const STATE_FILE: &str = "state.safetensors";
+pub const REPLAY_FILE: &str = "replay.bin.gz";
+
+fn sync_dir(dir: &Path) -> Result<()> {
+    File::open(dir).and_then(|d| d.sync_all()).with_context(|| format!("syncing {}", dir.display()))
+}
+
+fn parent(path: &Path) -> &Path {
+    path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."))
+}
+
+/// Replaces `path` with `bytes` atomically.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
+    let result = (|| -> Result<()> {
+        let mut file = File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        file.write_all(bytes).with_context(|| format!("writing {}", tmp.display()))?;
+        file.sync_all().with_context(|| format!("syncing {}", tmp.display()))?;
+        fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+        sync_dir(parent(path))
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    result
+}
+
+pub fn checkpoints_dir(run: &Path) -> PathBuf {
+    run.join("checkpoints")
+}
+
+/// Writes a complete checkpoint folder for `step`; `write_replay` streams the replay memory into
+/// the given file when asked for. Older checkpoints keep their model and state but lose their
+/// replay file, the one large thing in them.
+pub fn save_checkpoint(
+    run: &Path,
+    step: u64,
+    model: &[u8],
+    state: &[u8],
+    write_replay: Option<&dyn Fn(&mut File) -> Result<()>>,
+) -> Result<PathBuf> {
+    let root = checkpoints_dir(run);
+    fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
+    let name = format!("step-{step:08}");
+    let tmp = root.join(format!(".{name}.tmp-{}", std::process::id()));
+    let done = root.join(&name);
+    let result = (|| -> Result<()> {
+        if tmp.exists() {
+            fs::remove_dir_all(&tmp)?;
+        }
+        fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        for (file, bytes) in [(MODEL_FILE, model), (STATE_FILE, state)] {
+            let path = tmp.join(file);
+            let mut f = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+            f.write_all(bytes).with_context(|| format!("writing {}", path.display()))?;
+            f.sync_all()?;
+        }
+        if let Some(write) = write_replay {
+            let path = tmp.join(REPLAY_FILE);
+            let mut f = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+            write(&mut f).with_context(|| format!("writing {}", path.display()))?;
+            f.sync_all()?;
+        }
+        sync_dir(&tmp)?;
+        if done.exists() {
+            fs::remove_dir_all(&done)?;
+        }
+        fs::rename(&tmp, &done).with_context(|| format!("renaming {} to {}", tmp.display(), done.display()))?;
+        sync_dir(&root)?;
+        point_latest(&root, &name)
+    })();
+    if result.is_err() {
+        let _ = fs::remove_dir_all(&tmp);
+    }
+    result?;
+    for entry in fs::read_dir(&root)?.flatten() {
+        let path = entry.path();
+        if path != done && entry.file_name().to_string_lossy().starts_with("step-") {
+            let _ = fs::remove_file(path.join(REPLAY_FILE));
+        }
+    }
+    Ok(done)
+}
+
+/// Makes `root/latest` a symlink to `name`, replacing any old one atomically.
+fn point_latest(root: &Path, name: &str) -> Result<()> {
+    let tmp = root.join(format!(".latest.tmp-{}", std::process::id()));
+    let _ = fs::remove_file(&tmp);
+    std::os::unix::fs::symlink(name, &tmp).with_context(|| format!("linking {}", tmp.display()))?;
+    fs::rename(&tmp, root.join("latest")).context("replacing checkpoints/latest")?;
+    sync_dir(root)
+}
+
+/// The folder `checkpoints/latest` points at, if there is one.
+pub fn latest_checkpoint(run: &Path) -> Option<PathBuf> {
+    let latest = checkpoints_dir(run).join("latest");
+    fs::canonicalize(&latest).ok().filter(|p| p.join(MODEL_FILE).exists())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn checkpoints_replace_latest_and_keep_one_replay() {
+        let run = tempfile::tempdir().unwrap();
+        let replay = |f: &mut File| -> Result<()> { Ok(f.write_all(b"replay")?) };
+        let first = save_checkpoint(run.path(), 10, b"m1", b"s1", Some(&replay)).unwrap();
+        assert_eq!(latest_checkpoint(run.path()).unwrap(), first.canonicalize().unwrap());
+        let second = save_checkpoint(run.path(), 20, b"m2", b"s2", Some(&replay)).unwrap();
+        assert_eq!(latest_checkpoint(run.path()).unwrap(), second.canonicalize().unwrap());
+        assert_eq!(fs::read(second.join(MODEL_FILE)).unwrap(), b"m2");
+        assert!(first.join(MODEL_FILE).exists() && !first.join(REPLAY_FILE).exists());
+        assert!(second.join(REPLAY_FILE).exists());
+        let leftovers: Vec<_> =
+            fs::read_dir(checkpoints_dir(run.path())).unwrap().flatten().filter(|e| e.file_name().to_string_lossy().starts_with('.')).collect();
+        assert!(leftovers.is_empty());
+    }
+
+    #[test]
+    fn an_unwritable_folder_is_an_error_and_leaves_no_half_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("no/such/folder/file");
+        let err = write_atomic(&missing, b"x").unwrap_err();
+        assert!(format!("{err:#}").contains("creating"), "{err:#}");
+    }
+}

@@ -1,0 +1,473 @@
+//! One training run of the paper's DQN, top to bottom.
+//!
+//! Random play fills the replay memory for `warmup_steps`; from then on the agent acts
+//! epsilon-greedily, learns from a minibatch every `train_every` steps and refreshes the target
+//! network every `target_update` steps. Every episode is a row of `episodes.csv`, every
+//! `log_every` steps a row of `train.csv`, both also as TensorBoard scalars; every
+//! `checkpoint_every` steps (and at the end) a checkpoint holds all a resumed run needs to go on
+//! exactly as if it had never stopped.
+
+use crate::config::TrainConfig;
+use crate::logs::{truncate_after, Events, Table};
+use crate::persist::{self, MODEL_FILE, REPLAY_FILE, STATE_FILE};
+use anyhow::{anyhow, bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use qrl_atari::{AtariEnv, EnvState, ACTIONS};
+use qrl_core::checkpoint::{self, CheckpointInfo};
+use qrl_core::dqn::{Batch, Learner, ReplayMemory};
+use qrl_core::model::OBS_LEN;
+use qrl_core::observation::{FrameStack, FRAME_LEN};
+use qrl_core::rng::Rng;
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use serde::{Deserialize, Serialize};
+use std::collections::{HashMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+pub const EPISODE_COLUMNS: [&str; 8] = ["episode", "env_step", "return", "length", "epsilon", "mean_10", "mean_100", "wall_time"];
+pub const TRAIN_COLUMNS: [&str; 10] =
+    ["env_step", "updates", "loss", "mean_max_q", "latent_mean", "latent_min", "latent_max", "epsilon", "steps_per_s", "wall_time"];
+
+/// The counters of a run, saved with every checkpoint.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+struct Counters {
+    step: u64,
+    updates: u64,
+    episodes: u64,
+    episode_return: f64,
+    episode_length: u64,
+    /// The last 100 episode returns, newest last.
+    recent_returns: VecDeque<f64>,
+    /// Seconds spent in earlier sessions of this run.
+    elapsed: f64,
+}
+
+impl Counters {
+    fn mean_return(&self, last: usize) -> f64 {
+        let n = self.recent_returns.len().min(last);
+        if n == 0 {
+            return f64::NAN;
+        }
+        self.recent_returns.iter().rev().take(n).sum::<f64>() / n as f64
+    }
+}
+
+/// What `state.safetensors` says besides its tensors.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StateMeta {
+    counters: Counters,
+    explore: Rng,
+    sample: Rng,
+    adam_step: u64,
+    env_lives: i32,
+    env_fresh: bool,
+    emulator_crc32: u32,
+    replay_saved: bool,
+}
+
+/// Statistics of the updates since the last row of train.csv.
+#[derive(Default)]
+struct Interval {
+    updates: u64,
+    loss: f64,
+    max_q: f64,
+    latent_sum: f64,
+    latent_count: usize,
+    latent_min: f32,
+    latent_max: f32,
+    started: Option<Instant>,
+    start_step: u64,
+}
+
+pub struct Run {
+    config: TrainConfig,
+    dir: PathBuf,
+    env: AtariEnv,
+    learner: Learner,
+    replay: ReplayMemory,
+    stack: FrameStack,
+    explore: Rng,
+    sample: Rng,
+    counters: Counters,
+    batch: Batch,
+    observation: Vec<u8>,
+    /// Opened once the tables have been cut back to the step the run continues from.
+    logs: Option<Logs>,
+    session_start: Instant,
+}
+
+struct Logs {
+    episodes: Table,
+    train: Table,
+    events: Events,
+}
+
+impl Logs {
+    fn open(dir: &Path, resumed_at: Option<u64>) -> Result<Self> {
+        Ok(Self {
+            episodes: Table::open(&dir.join("episodes.csv"), &EPISODE_COLUMNS)?,
+            train: Table::open(&dir.join("train.csv"), &TRAIN_COLUMNS)?,
+            events: Events::create(&dir.join("tensorboard"), resumed_at)?,
+        })
+    }
+}
+
+fn f32_bytes(values: &[f32]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+impl Run {
+    /// A new run in `dir` (which must not hold one), or the run in `dir` continued from its
+    /// latest checkpoint.
+    pub fn open(config: TrainConfig, dir: &Path, resume: bool) -> Result<Self> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating the run folder {}", dir.display()))?;
+        let config_path = dir.join("config.toml");
+        if !resume && config_path.exists() {
+            bail!("{} already holds a run: resume it with --resume {0}, or choose another --out", dir.display());
+        }
+        persist::write_atomic(&config_path, config.to_toml().as_bytes())?;
+        let seed = config.seed;
+        let env = AtariEnv::new(config.game, seed as i32)?;
+        let learner = Learner::from_config(config.model_config(), seed, config.update_config())?;
+        let replay = ReplayMemory::new(config.replay_capacity, FRAME_LEN);
+        let latest = if resume { persist::latest_checkpoint(dir) } else { None };
+        let mut run = Self {
+            stack: FrameStack::new(&[0; FRAME_LEN]),
+            explore: Rng::stream(seed, "exploration"),
+            sample: Rng::stream(seed, "replay"),
+            counters: Counters::default(),
+            batch: Batch::default(),
+            observation: vec![0; OBS_LEN],
+            logs: None,
+            session_start: Instant::now(),
+            config,
+            dir: dir.to_path_buf(),
+            env,
+            learner,
+            replay,
+        };
+        match latest {
+            Some(checkpoint) => run.restore(&checkpoint)?,
+            None => {
+                // Nothing to continue from: start over, dropping rows a killed first session left.
+                truncate_after(&dir.join("episodes.csv"), 1, 0)?;
+                truncate_after(&dir.join("train.csv"), 0, 0)?;
+                let first = run.env.reset().to_vec();
+                run.stack.reset(&first);
+                run.replay.start_episode(&first);
+            }
+        }
+        let resumed_at = (run.counters.step > 0).then_some(run.counters.step);
+        run.logs = Some(Logs::open(dir, resumed_at)?);
+        Ok(run)
+    }
+
+    fn logs(&mut self) -> &mut Logs {
+        self.logs.as_mut().expect("logs are open once the run is")
+    }
+
+    pub fn step(&self) -> u64 {
+        self.counters.step
+    }
+
+    fn elapsed(&self) -> f64 {
+        self.counters.elapsed + self.session_start.elapsed().as_secs_f64()
+    }
+
+    /// Epsilon-greedy on the online network.
+    fn act(&mut self, epsilon: f64) -> Result<usize> {
+        if self.explore.uniform() < epsilon {
+            return Ok(self.explore.below(ACTIONS.len()));
+        }
+        self.stack.observation(&mut self.observation);
+        let q = self.learner.online.forward(&self.observation, 1)?;
+        Ok(crate::eval::greedy(q))
+    }
+
+    /// Trains until `total_steps`, showing progress when `progress`.
+    pub fn train(&mut self, progress: bool) -> Result<()> {
+        let config = self.config.clone();
+        let schedule = config.epsilon();
+        let bar = if progress { ProgressBar::new(config.total_steps) } else { ProgressBar::hidden() };
+        bar.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:32.cyan/blue}] {human_pos}/{human_len} steps  {per_sec}  ETA {eta}  {msg}")
+                .expect("a valid template")
+                .progress_chars("=> "),
+        );
+        bar.set_position(self.counters.step);
+        bar.reset_eta();
+        let mut interval = Interval { started: Some(Instant::now()), start_step: self.counters.step, ..Default::default() };
+
+        while self.counters.step < config.total_steps {
+            let epsilon = schedule.at(self.counters.step);
+            let action = self.act(epsilon)?;
+            let outcome = self.env.step(action)?;
+            self.replay.push(action, outcome.reward, outcome.done, self.env.frame())?;
+            self.stack.push(self.env.frame());
+            self.counters.episode_return += outcome.reward as f64;
+            self.counters.episode_length += 1;
+            self.counters.step += 1;
+            let step = self.counters.step;
+
+            if outcome.done {
+                self.end_episode(epsilon)?;
+            }
+            if step > config.warmup_steps && step % config.train_every == 0 {
+                self.replay.sample(&mut self.sample, config.batch_size, &mut self.batch)?;
+                let stats = self
+                    .learner
+                    .update(&self.batch)
+                    .map_err(|e| anyhow!("training stopped at env step {step}: {e}; the last checkpoint is kept"))?;
+                self.counters.updates += 1;
+                interval.updates += 1;
+                interval.loss += stats.loss;
+                interval.max_q += stats.mean_max_q;
+                let latent = self.learner.online.latent();
+                if !latent.is_empty() {
+                    if interval.latent_count == 0 {
+                        (interval.latent_min, interval.latent_max) = (f32::INFINITY, f32::NEG_INFINITY);
+                    }
+                    interval.latent_sum += latent.iter().map(|&v| v as f64).sum::<f64>();
+                    interval.latent_count += latent.len();
+                    interval.latent_min = latent.iter().copied().fold(interval.latent_min, f32::min);
+                    interval.latent_max = latent.iter().copied().fold(interval.latent_max, f32::max);
+                }
+            }
+            if step % config.target_update == 0 {
+                self.learner.sync_target();
+            }
+            if step % config.log_every == 0 {
+                self.log_interval(&mut interval, epsilon)?;
+            }
+            if step % config.checkpoint_every == 0 || step == config.total_steps {
+                bar.set_message(format!("{}  saving checkpoint", self.status(epsilon)));
+                self.checkpoint()?;
+            }
+            if step % 100 == 0 || step == config.total_steps {
+                bar.set_position(step);
+                bar.set_message(self.status(epsilon));
+            }
+        }
+        bar.finish();
+        Ok(())
+    }
+
+    fn status(&self, epsilon: f64) -> String {
+        let mean = self.counters.mean_return(10);
+        let mean = if mean.is_nan() { "-".to_string() } else { format!("{mean:.1}") };
+        format!("episodes {}  mean return (10) {mean}  epsilon {epsilon:.3}", self.counters.episodes)
+    }
+
+    fn end_episode(&mut self, epsilon: f64) -> Result<()> {
+        let c = &mut self.counters;
+        c.episodes += 1;
+        c.recent_returns.push_back(c.episode_return);
+        if c.recent_returns.len() > 100 {
+            c.recent_returns.pop_front();
+        }
+        let (mean_10, mean_100) = (c.mean_return(10), c.mean_return(100));
+        let row = [
+            c.episodes.to_string(),
+            c.step.to_string(),
+            c.episode_return.to_string(),
+            c.episode_length.to_string(),
+            format!("{epsilon:.6}"),
+            format!("{mean_10:.4}"),
+            format!("{mean_100:.4}"),
+            format!("{:.1}", c.elapsed + self.session_start.elapsed().as_secs_f64()),
+        ];
+        let c = &self.counters;
+        let scalars = [("episode/return", c.episode_return), ("episode/mean_10", mean_10), ("episode/mean_100", mean_100), ("episode/length", c.episode_length as f64)];
+        let step = c.step;
+        let logs = self.logs();
+        logs.episodes.row(&row)?;
+        logs.events.scalars(step, &scalars)?;
+        self.counters.episode_return = 0.0;
+        self.counters.episode_length = 0;
+        let first = self.env.reset().to_vec();
+        self.stack.reset(&first);
+        self.replay.start_episode(&first);
+        Ok(())
+    }
+
+    fn log_interval(&mut self, interval: &mut Interval, epsilon: f64) -> Result<()> {
+        let step = self.counters.step;
+        let seconds = interval.started.map(|t| t.elapsed().as_secs_f64()).unwrap_or(0.0);
+        let steps_per_s = (step - interval.start_step) as f64 / seconds.max(1e-9);
+        let per_update = |v: f64| if interval.updates == 0 { f64::NAN } else { v / interval.updates as f64 };
+        let (loss, max_q) = (per_update(interval.loss), per_update(interval.max_q));
+        let latent = if interval.latent_count == 0 {
+            [f64::NAN; 3]
+        } else {
+            [interval.latent_sum / interval.latent_count as f64, interval.latent_min as f64, interval.latent_max as f64]
+        };
+        let number = |v: f64| if v.is_nan() { String::new() } else { format!("{v:.6}") };
+        let elapsed = self.elapsed();
+        let updates = self.counters.updates;
+        self.logs().train.row(&[
+            step.to_string(),
+            updates.to_string(),
+            number(loss),
+            number(max_q),
+            number(latent[0]),
+            number(latent[1]),
+            number(latent[2]),
+            format!("{epsilon:.6}"),
+            format!("{steps_per_s:.1}"),
+            format!("{elapsed:.1}"),
+        ])?;
+        let mut scalars = vec![("train/epsilon", epsilon), ("train/steps_per_s", steps_per_s)];
+        for (tag, v) in [("train/loss", loss), ("train/mean_max_q", max_q), ("latent/mean", latent[0]), ("latent/min", latent[1]), ("latent/max", latent[2])] {
+            if !v.is_nan() {
+                scalars.push((tag, v));
+            }
+        }
+        self.logs().events.scalars(step, &scalars)?;
+        *interval = Interval { started: Some(Instant::now()), start_step: step, ..Default::default() };
+        Ok(())
+    }
+
+    fn info(&self) -> CheckpointInfo {
+        CheckpointInfo {
+            model: self.config.model_config(),
+            game: self.config.game.name().into(),
+            preprocessing: self.config.preprocessing(),
+            step: self.counters.step,
+            seed: self.config.seed,
+        }
+    }
+
+    /// Writes the model, the state and (if configured) the replay memory for the current step.
+    pub fn checkpoint(&mut self) -> Result<PathBuf> {
+        let model = checkpoint::save(&self.learner.online, &self.info());
+        let state = self.state_bytes();
+        let replay = &self.replay;
+        let write_replay = |file: &mut std::fs::File| -> Result<()> {
+            let mut gz = flate2::write::GzEncoder::new(std::io::BufWriter::new(file), flate2::Compression::fast());
+            replay.write_to(&mut gz)?;
+            gz.finish()?.into_inner().map_err(|e| e.into_error())?;
+            Ok(())
+        };
+        let writer: Option<&dyn Fn(&mut std::fs::File) -> Result<()>> = if self.config.save_replay { Some(&write_replay) } else { None };
+        persist::save_checkpoint(&self.dir, self.counters.step, &model, &state, writer)
+    }
+
+    fn state_bytes(&self) -> Vec<u8> {
+        let env = self.env.save_state();
+        let mut counters = self.counters.clone();
+        counters.elapsed = self.elapsed();
+        let meta = StateMeta {
+            counters,
+            explore: self.explore.clone(),
+            sample: self.sample.clone(),
+            adam_step: self.learner.adam.step,
+            env_lives: env.lives,
+            env_fresh: env.fresh,
+            emulator_crc32: crc32fast::hash(&env.emulator),
+            replay_saved: self.config.save_replay,
+        };
+        let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+        for (i, p) in self.learner.online.params().iter().enumerate() {
+            tensors.push((format!("adam.m.{}", p.name), Dtype::F32, p.shape.clone(), f32_bytes(&self.learner.adam.m[i])));
+            tensors.push((format!("adam.v.{}", p.name), Dtype::F32, p.shape.clone(), f32_bytes(&self.learner.adam.v[i])));
+        }
+        for p in self.learner.target.params() {
+            tensors.push((format!("target.{}", p.name), Dtype::F32, p.shape.clone(), f32_bytes(&p.value)));
+        }
+        let u8s = [
+            ("env.emulator", env.emulator),
+            ("env.previous_screen", env.previous_screen),
+            ("env.screen", env.screen),
+            ("env.frame", env.frame),
+            ("stack", self.stack.frames().concat()),
+        ];
+        for (name, bytes) in u8s {
+            tensors.push((name.into(), Dtype::U8, vec![bytes.len()], bytes));
+        }
+        let views = tensors.iter().map(|(n, d, s, b)| (n.as_str(), TensorView::new(*d, s.clone(), b).expect("sizes match")));
+        let metadata = HashMap::from([("qrl.trainer".to_string(), serde_json::to_string(&meta).expect("serialises"))]);
+        safetensors::serialize(views, Some(metadata)).expect("in-memory serialisation")
+    }
+
+    /// Continues from a checkpoint folder: weights, optimiser, target, RNGs, counters, the
+    /// emulator mid-episode, the replay memory; the CSVs are cut back to the checkpoint's step.
+    fn restore(&mut self, dir: &Path) -> Result<()> {
+        let bad = |what: String| anyhow!("cannot resume from {}: {what}", dir.display());
+        let model = std::fs::read(dir.join(MODEL_FILE)).with_context(|| format!("reading {}", dir.join(MODEL_FILE).display()))?;
+        let (online, info) = checkpoint::load_expecting(&model, &self.config.model_config(), self.config.game.name())
+            .map_err(|e| bad(e.to_string()))?;
+        let state = std::fs::read(dir.join(STATE_FILE)).with_context(|| format!("reading {}", dir.join(STATE_FILE).display()))?;
+        let tensors = SafeTensors::deserialize(&state).map_err(|e| bad(format!("state file: {e}")))?;
+        let (_, header) = SafeTensors::read_metadata(&state).map_err(|e| bad(format!("state file: {e}")))?;
+        let meta_json = header.metadata().as_ref().and_then(|m| m.get("qrl.trainer")).ok_or_else(|| bad("state file has no trainer metadata".into()))?;
+        let meta: StateMeta = serde_json::from_str(meta_json).map_err(|e| bad(format!("state metadata: {e}")))?;
+        if meta.counters.step != info.step {
+            return Err(bad(format!("model is at step {} but state at {}", info.step, meta.counters.step)));
+        }
+        let tensor = |name: &str| -> Result<Vec<u8>> {
+            Ok(tensors.tensor(name).map_err(|_| bad(format!("state file lacks {name}")))?.data().to_vec())
+        };
+        let floats = |name: &str, len: usize| -> Result<Vec<f32>> {
+            let bytes = tensor(name)?;
+            if bytes.len() != 4 * len {
+                return Err(bad(format!("{name} has the wrong size")));
+            }
+            Ok(bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+        };
+        self.learner.online = online;
+        let names: Vec<(String, usize)> = self.learner.online.params().iter().map(|p| (p.name.clone(), p.value.len())).collect();
+        for (i, (name, len)) in names.iter().enumerate() {
+            self.learner.adam.m[i] = floats(&format!("adam.m.{name}"), *len)?;
+            self.learner.adam.v[i] = floats(&format!("adam.v.{name}"), *len)?;
+        }
+        for (p, (name, len)) in self.learner.target.params_mut().into_iter().zip(&names) {
+            p.value = floats(&format!("target.{name}"), *len)?;
+        }
+        self.learner.adam.step = meta.adam_step;
+        let emulator = tensor("env.emulator")?;
+        if crc32fast::hash(&emulator) != meta.emulator_crc32 {
+            return Err(bad("the saved emulator state is damaged (checksum mismatch)".into()));
+        }
+        let env_state = EnvState {
+            emulator,
+            previous_screen: tensor("env.previous_screen")?,
+            screen: tensor("env.screen")?,
+            frame: tensor("env.frame")?,
+            lives: meta.env_lives,
+            fresh: meta.env_fresh,
+        };
+        if env_state.screen.len() != qrl_core::preprocess::SCREEN_LEN || env_state.frame.len() != FRAME_LEN {
+            return Err(bad("the saved screens have the wrong size".into()));
+        }
+        self.env.restore_state(&env_state);
+        let stack = tensor("stack")?;
+        self.stack = FrameStack::from_frames(stack.chunks(FRAME_LEN).map(<[u8]>::to_vec).collect())
+            .filter(|_| stack.len() == 4 * FRAME_LEN)
+            .ok_or_else(|| bad("the saved frame stack has the wrong size".into()))?;
+        let replay_path = dir.join(REPLAY_FILE);
+        if replay_path.exists() {
+            let file = std::fs::File::open(&replay_path)?;
+            let mut gz = flate2::read::GzDecoder::new(std::io::BufReader::new(file));
+            let replay = ReplayMemory::read_from(&mut gz).map_err(|e| bad(format!("{}: {e}", replay_path.display())))?;
+            if replay.capacity() != self.config.replay_capacity {
+                return Err(bad("the saved replay memory has another capacity than the config".into()));
+            }
+            self.replay = replay;
+        } else {
+            // Without the memory, the resumed run refills it: it continues, but not exactly.
+            eprintln!("note: {} has no replay memory; the resumed run starts it empty", dir.display());
+            self.replay.start_episode(self.env.frame());
+        }
+        self.explore = meta.explore;
+        self.sample = meta.sample;
+        self.counters = meta.counters;
+        let step = self.counters.step;
+        let episodes = truncate_after(&self.dir.join("episodes.csv"), 1, step)?;
+        truncate_after(&self.dir.join("train.csv"), 0, step)?;
+        if episodes as u64 != self.counters.episodes {
+            eprintln!("note: episodes.csv holds {episodes} episodes up to step {step}, the checkpoint counted {}", self.counters.episodes);
+        }
+        Ok(())
+    }
+}

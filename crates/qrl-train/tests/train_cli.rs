@@ -1,0 +1,121 @@
+//! `train` as a user runs it: a short run, its files, resuming it, reproducing it, evaluating it.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn train(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_train")).args(args).output().expect("train runs")
+}
+
+fn ok(out: Output) -> String {
+    assert!(out.status.success(), "train failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// A small Breakout run: random Breakout episodes are short, so it sees several.
+const SMALL: &[&str] = &[
+    "--game", "breakout", "--quiet", "--warmup-steps", "300", "--replay-capacity", "2000", "--batch-size", "8",
+    "--log-every", "200", "--checkpoint-every", "600", "--target-update", "400", "--epsilon-decay", "1000",
+];
+
+fn small_run(dir: &Path, seed: &str, steps: &str) {
+    let out = dir.to_str().unwrap();
+    ok(train(&[SMALL, &["--seed", seed, "--steps", steps, "--out", out]].concat()));
+}
+
+/// The CSV without the columns that measure time.
+fn table(path: &Path, drop: &[&str]) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = (0..header.len()).filter(|&i| !drop.contains(&header[i])).collect();
+    lines.map(|l| {
+        let cells: Vec<&str> = l.split(',').collect();
+        keep.iter().map(|&i| cells[i].to_string()).collect()
+    }).collect()
+}
+
+fn episodes(dir: &Path) -> Vec<Vec<String>> {
+    table(&dir.join("episodes.csv"), &["wall_time"])
+}
+
+fn train_rows(dir: &Path) -> Vec<Vec<String>> {
+    table(&dir.join("train.csv"), &["wall_time", "steps_per_s"])
+}
+
+#[test]
+fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
+    let root = tempfile::tempdir().unwrap();
+    let (whole, again, stopped, other) = (root.path().join("whole"), root.path().join("again"), root.path().join("stopped"), root.path().join("other"));
+    small_run(&whole, "5", "1500");
+    small_run(&again, "5", "1500");
+    small_run(&other, "6", "1500");
+    small_run(&stopped, "5", "600");
+    // A run killed after its checkpoint at 600 has logged rows past it; resuming must drop them.
+    let append = |file: &str, row: &str| {
+        let path = stopped.join(file);
+        let text = std::fs::read_to_string(&path).unwrap();
+        std::fs::write(&path, format!("{text}{row}\n")).unwrap();
+    };
+    append("episodes.csv", "99,650,5,50,0.5,1,1,9.9");
+    append("train.csv", "800,125,0.1,0.1,0,0,0,0.5,100,9.9");
+    let out = train(&["--resume", stopped.to_str().unwrap(), "--steps", "1500", "--quiet"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("resuming"), "{}", String::from_utf8_lossy(&out.stderr));
+    ok(out);
+
+    assert!(episodes(&whole).len() >= 4, "a 1500-step random Breakout run has several episodes");
+    assert_eq!(episodes(&again), episodes(&whole), "the same seed gives the same episodes");
+    assert_eq!(train_rows(&again), train_rows(&whole));
+    assert_ne!(episodes(&other), episodes(&whole), "another seed gives other episodes");
+    assert_eq!(episodes(&stopped), episodes(&whole), "resuming loses nothing and repeats nothing");
+    assert_eq!(train_rows(&stopped), train_rows(&whole));
+    let model = |d: &Path| std::fs::read(d.join("checkpoints/latest/model.safetensors")).unwrap();
+    let first_difference = |a: &[u8], b: &[u8]| a.iter().zip(b).position(|(x, y)| x != y).or((a.len() != b.len()).then_some(a.len().min(b.len())));
+    assert_eq!(first_difference(&model(&again), &model(&whole)), None, "the same seed ends with the very same weights");
+    assert_eq!(first_difference(&model(&stopped), &model(&whole)), None, "the resumed run ends with the very same weights");
+    assert!(std::fs::read_dir(stopped.join("tensorboard")).unwrap().count() == 2, "a new event file per session");
+
+    let eval = ok(train(&["eval", "--checkpoint", whole.join("checkpoints/latest").to_str().unwrap(), "--episodes", "2", "--epsilon", "0.05", "--json"]));
+    let value: serde_json::Value = serde_json::from_str(&eval).unwrap();
+    assert_eq!(value["returns"].as_array().unwrap().len(), 2);
+    for key in ["mean", "std", "min", "max"] {
+        assert!(value[key].is_number(), "{key}");
+    }
+}
+
+#[test]
+fn dry_run_prints_the_resolved_config_and_parameter_count() {
+    let json = ok(train(&["--game", "pong", "--preset", "c-baseline", "--lr-post", "0.01", "--dry-run", "--json"]));
+    let value: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(value["parameters"], 138_419);
+    assert_eq!(value["model"], "classical");
+    assert_eq!(value["lr"]["post"], 0.01);
+    assert_eq!(value["total_steps"], 1_000_000);
+    let text = ok(train(&["--game", "breakout", "--dry-run"]));
+    assert!(text.contains("total_steps = 2500000") && text.contains("# parameters: 128251"), "{text}");
+}
+
+#[test]
+fn bad_runs_exit_2_with_a_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("c.toml");
+    for (contents, message) in [
+        ("batch_sise = 3", "unknown field `batch_sise`"),
+        ("total_steps = -1", "total_steps"),
+        ("[lr]\npost = -1.0", "lr.post must be a positive number"),
+        ("qubits = 0", "qubits must be between 1 and 12"),
+        ("this is not toml", "not valid TOML"),
+    ] {
+        std::fs::write(&config, contents).unwrap();
+        let out = train(&["--game", "pong", "--config", config.to_str().unwrap(), "--dry-run"]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{contents}: {stderr}");
+        assert!(stderr.contains(message), "{contents}: {stderr}");
+    }
+    let out = train(&["--resume", dir.path().join("nothing").to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("config.toml"));
+    let out = train(&["eval", "--checkpoint", config.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not a readable checkpoint"), "{}", String::from_utf8_lossy(&out.stderr));
+}
