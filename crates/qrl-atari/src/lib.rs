@@ -102,6 +102,10 @@ pub struct AtariEnv {
     frame: Vec<u8>,
     lives: i32,
     fresh: bool,
+    /// When recording: every screen since recording began, and the index of the screen that
+    /// made the agent's current frame.
+    recorded: Option<Vec<u8>>,
+    agent_screen: usize,
 }
 
 impl AtariEnv {
@@ -132,6 +136,8 @@ impl AtariEnv {
             frame: vec![0; 84 * 84],
             lives: 0,
             fresh: true,
+            recorded: None,
+            agent_screen: 0,
         };
         env.read_screen();
         Ok(env)
@@ -148,6 +154,29 @@ impl AtariEnv {
             debug_assert_eq!(ale_sys::getScreenWidth(self.ale) as usize * ale_sys::getScreenHeight(self.ale) as usize, SCREEN_WIDTH * SCREEN_HEIGHT);
             ale_sys::getScreen(self.ale, self.screen.as_mut_ptr());
         }
+        if let Some(recorded) = &mut self.recorded {
+            recorded.extend_from_slice(&self.screen);
+        }
+    }
+
+    /// Starts keeping every emulator screen (from the current one on), for recordings.
+    pub fn start_recording(&mut self) {
+        self.recorded = Some(self.screen.clone());
+        self.agent_screen = 0;
+    }
+
+    /// The screens kept since `start_recording`, 210x160 palette indices each.
+    pub fn recorded_screens(&self) -> &[u8] {
+        self.recorded.as_deref().unwrap_or_default()
+    }
+
+    /// Index, among the recorded screens, of the newest screen of the agent's current frame.
+    pub fn agent_screen(&self) -> usize {
+        self.agent_screen
+    }
+
+    fn recorded_count(&self) -> usize {
+        self.recorded.as_ref().map_or(0, |r| r.len() / SCREEN_LEN)
     }
 
     fn lives_now(&self) -> i32 {
@@ -170,6 +199,7 @@ impl AtariEnv {
         }
         self.fresh = false;
         self.preprocessor.frame(&self.screen, &self.screen, &mut self.frame);
+        self.agent_screen = self.recorded_count().saturating_sub(1);
         self.lives = self.lives_now();
         if self.game.auto_fire() {
             self.repeat(FIRE);
@@ -196,6 +226,7 @@ impl AtariEnv {
         let ale_action = *ACTIONS.get(action).ok_or(EnvError::Action(action))?;
         let (reward, done) = self.repeat(ale_action);
         self.preprocessor.frame(&self.previous_screen, &self.screen, &mut self.frame);
+        self.agent_screen = self.recorded_count().saturating_sub(1);
         let lives = self.lives_now();
         if self.game.auto_fire() && !done && lives < self.lives {
             self.repeat(FIRE);

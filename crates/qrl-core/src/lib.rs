@@ -9,7 +9,7 @@
 //! - [`layers`], [`model`]: the layers with their backward passes and the paper's three Q-networks;
 //! - [`optim`], [`dqn`]: Adam with per-group learning rates, the replay memory and the DQN update;
 //! - [`preprocess`]: Atari screens to 84x84 frames, bit-identical to the authors' OpenCV pipeline;
-//! - [`checkpoint`]: weights and their description as safetensors bytes;
+//! - [`checkpoint`], [`recording`]: weights and their description, and recorded games, as bytes;
 //! - [`observation`], [`linalg`], [`rng`], [`npy`]: frame stacks, matrix products, the seeded
 //!   generator, NumPy arrays.
 
@@ -23,4 +23,5 @@ pub mod npy;
 pub mod observation;
 pub mod optim;
 pub mod preprocess;
+pub mod recording;
 pub mod rng;

@@ -10,6 +10,7 @@ mod config;
 mod eval;
 mod logs;
 mod persist;
+mod record;
 mod run;
 
 use anyhow::{bail, Context, Result};
@@ -44,6 +45,8 @@ struct Cli {
 enum Command {
     /// Play episodes with a checkpoint and report their returns
     Eval(eval::EvalArgs),
+    /// Play episodes with a checkpoint and write a recording for the playground
+    Record(record::RecordArgs),
     /// Evaluate, draw or export the parametrized quantum circuit on its own
     Circuit(circuit_cmd::CircuitArgs),
     /// Measure speed and print the figures as JSON lines
@@ -278,6 +281,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Eval(args)) => eval::run(args),
+        Some(Command::Record(args)) => record::run(args),
         Some(Command::Circuit(args)) => circuit_cmd::run(args),
         Some(Command::Bench(args)) => bench::run(args),
         None => train(cli.train),

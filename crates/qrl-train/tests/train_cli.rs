@@ -119,3 +119,34 @@ fn bad_runs_exit_2_with_a_message() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("not a readable checkpoint"), "{}", String::from_utf8_lossy(&out.stderr));
 }
+
+#[test]
+fn a_recording_replays_the_observations_and_q_values_of_the_game() {
+    use qrl_core::recording::Recording;
+    use std::io::Read;
+    let root = tempfile::tempdir().unwrap();
+    let run = root.path().join("run");
+    small_run(&run, "8", "400");
+    let file = root.path().join("game.qrlrec");
+    let checkpoint = run.join("checkpoints/latest/model.safetensors");
+    let printed = ok(train(&["record", "--quiet", "--checkpoint", checkpoint.to_str().unwrap(), "--episodes", "2", "--epsilon", "0.1", "--out", file.to_str().unwrap()]));
+    assert!(printed.contains("2 episodes"), "{printed}");
+    let mut payload = Vec::new();
+    flate2::read::GzDecoder::new(std::fs::File::open(&file).unwrap()).read_to_end(&mut payload).unwrap();
+    let recording = Recording::parse(&payload).unwrap();
+    assert_eq!((recording.game.as_str(), recording.episodes.len()), ("breakout", 2));
+    assert_eq!(recording.frame_count() > 4 * recording.steps(), true, "every emulator frame, FIRE steps too");
+    let (mut net, _) = qrl_core::checkpoint::load(&std::fs::read(&checkpoint).unwrap()).unwrap();
+    let mut pre = qrl_core::preprocess::FramePreprocessor::default();
+    let mut obs = vec![0u8; qrl_core::model::OBS_LEN];
+    for t in 0..recording.steps() {
+        recording.observation(t, &mut pre, &mut obs);
+        let q = net.forward(&obs, 1).unwrap();
+        assert_eq!(q, &recording.q[t * 3..(t + 1) * 3], "step {t}: the rebuilt observation is not the one the agent saw");
+    }
+    assert!(recording.done.last().copied().unwrap());
+    // A damaged file is an error, not a panic.
+    for cut in [0, 7, 11, 100, payload.len() / 2, payload.len() - 1] {
+        assert!(Recording::parse(&payload[..cut]).is_err(), "cut at {cut}");
+    }
+}

@@ -1,0 +1,102 @@
+//! `train record`: play episodes with a checkpoint and write a recording for the playground.
+
+use crate::eval::{greedy, read_checkpoint};
+use anyhow::Result;
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use qrl_atari::{AtariEnv, Game, ACTIONS, ACTION_NAMES};
+use qrl_core::model::OBS_LEN;
+use qrl_core::observation::FrameStack;
+use qrl_core::recording::{EpisodeSummary, Recording};
+use qrl_core::rng::Rng;
+use std::io::Write;
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct RecordArgs {
+    /// A checkpoint: a model.safetensors file, or a checkpoint folder holding one
+    #[arg(long)]
+    checkpoint: PathBuf,
+    #[arg(long, default_value_t = 1)]
+    episodes: usize,
+    /// The recording file to write (gzip-compressed, see qrl-core's recording module)
+    #[arg(long)]
+    out: PathBuf,
+    /// Probability of a random action (0: greedy; 0.01: the paper's final training policy)
+    #[arg(long, default_value_t = 0.0)]
+    epsilon: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Stop after this many agent steps in all (keeps a recording small)
+    #[arg(long, default_value_t = 27_000)]
+    max_steps: usize,
+    #[arg(long)]
+    quiet: bool,
+}
+
+pub fn run(args: RecordArgs) -> Result<()> {
+    let (mut net, info) = read_checkpoint(&args.checkpoint)?;
+    let game: Game = info.game.parse().map_err(anyhow::Error::msg)?;
+    if !(0.0..=1.0).contains(&args.epsilon) {
+        anyhow::bail!("--epsilon must be between 0 and 1, got {}", args.epsilon);
+    }
+    let mut env = AtariEnv::new(game, args.seed as i32)?;
+    env.start_recording();
+    let mut rng = Rng::stream(args.seed, "record");
+    let mut recording = Recording::new(game.name(), info.model.clone(), info.step, args.epsilon, args.seed, &ACTION_NAMES);
+    let mut observation = vec![0u8; OBS_LEN];
+    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(args.max_steps as u64) };
+    bar.set_style(ProgressStyle::with_template("recording {human_pos} steps  {per_sec}  {msg}").expect("a valid template"));
+    'episodes: for episode in 0..args.episodes {
+        let mut stack = FrameStack::new(env.reset());
+        let (first_step, mut total) = (recording.steps(), 0.0);
+        loop {
+            let start = recording.steps() == first_step;
+            recording.obs_frame.push(env.agent_screen() as u32);
+            recording.pooled.push(!start);
+            recording.episode_start.push(start);
+            stack.observation(&mut observation);
+            let q = net.forward(&observation, 1)?.to_vec();
+            recording.q.extend_from_slice(&q);
+            recording.latent.extend_from_slice(net.latent());
+            if let Some(z) = net.expectations() {
+                recording.expectations.extend(z.iter().map(|&v| v as f32));
+            }
+            let action = if rng.uniform() < args.epsilon { rng.below(ACTIONS.len()) } else { greedy(&q) };
+            let step = env.step(action)?;
+            stack.push(env.frame());
+            recording.action.push(action as u8);
+            recording.reward.push(step.reward);
+            recording.done.push(step.done);
+            total += step.reward as f64;
+            bar.inc(1);
+            let full = recording.steps() >= args.max_steps;
+            if step.done || full {
+                recording.episodes.push(EpisodeSummary { first_step, steps: recording.steps() - first_step, total });
+                bar.set_message(format!("episode {} return {total}", episode + 1));
+                if full {
+                    break 'episodes;
+                }
+                break;
+            }
+        }
+    }
+    bar.finish_and_clear();
+    recording.frames = env.recorded_screens().to_vec();
+    let payload = recording.to_bytes();
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+    gz.write_all(&payload)?;
+    let bytes = gz.finish()?;
+    crate::persist::write_atomic(&args.out, &bytes)?;
+    let returns: Vec<String> = recording.episodes.iter().map(|e| e.total.to_string()).collect();
+    println!(
+        "wrote {}: {} steps, {} frames, {} episodes (returns {}), {:.1} MB",
+        args.out.display(),
+        recording.steps(),
+        recording.frame_count(),
+        recording.episodes.len(),
+        returns.join(", "),
+        bytes.len() as f64 / 1e6
+    );
+    Ok(())
+}
