@@ -23,12 +23,16 @@ enum BenchWhat {
     /// One DQN update (target forward on s', online forward and backward on s, Adam) at batch 32
     /// and 64, and the action-selection forward pass at batch 1, for q-baseline and c-baseline
     Model,
+    /// Environment steps per second: the emulator with the paper's wrapper alone, and the whole
+    /// training loop of q-baseline after its warm-up (learning every 4 steps, batch 64)
+    Env,
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
     match args.what {
         BenchWhat::Circuit => bench_circuit(),
         BenchWhat::Model => bench_model(),
+        BenchWhat::Env => bench_env(),
     }
 }
 
@@ -113,5 +117,36 @@ fn bench_model() -> Result<()> {
         });
         println!("{}", json!({"name": "forward", "model": name, "batch": 1, "ms": round_ms(ms)}));
     }
+    Ok(())
+}
+
+fn bench_env() -> Result<()> {
+    use qrl_atari::{AtariEnv, Game};
+    for game in Game::ALL {
+        let mut env = AtariEnv::new(game, 0)?;
+        let mut rng = Rng::seed(1);
+        env.reset();
+        let steps = 5_000;
+        let start = Instant::now();
+        for _ in 0..steps {
+            if env.step(rng.below(3))?.done {
+                env.reset();
+            }
+        }
+        let rate = steps as f64 / start.elapsed().as_secs_f64();
+        println!("{}", json!({"name": "env_step", "game": game.name(), "steps_per_s": rate.round()}));
+    }
+    // The real loop, timed after a warm-up that fills the replay memory.
+    let dir = tempfile::tempdir()?;
+    let mut config = crate::config::resolve(Game::Pong, "q-baseline", None, &toml::Table::new())?;
+    (config.warmup_steps, config.replay_capacity, config.checkpoint_every, config.total_steps) = (2_000, 10_000, 1_000_000, 2_000);
+    let mut run = crate::run::Run::open(config, dir.path(), false)?;
+    run.train(false)?;
+    let steps = 1_200;
+    run.extend_to(2_000 + steps);
+    let start = Instant::now();
+    run.train(false)?;
+    let rate = steps as f64 / start.elapsed().as_secs_f64();
+    println!("{}", json!({"name": "train_loop", "model": "q-baseline", "batch": 64, "train_every": 4, "steps_per_s": (rate * 10.0).round() / 10.0}));
     Ok(())
 }

@@ -10,6 +10,7 @@ mod config;
 mod eval;
 mod logs;
 mod persist;
+mod plot;
 mod record;
 mod run;
 
@@ -47,6 +48,8 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Play episodes with a checkpoint and write a recording for the playground
     Record(record::RecordArgs),
+    /// Draw the paper's figure (return against environment steps) of one or more runs as PNG
+    Plot(plot::PlotArgs),
     /// Evaluate, draw or export the parametrized quantum circuit on its own
     Circuit(circuit_cmd::CircuitArgs),
     /// Measure speed and print the figures as JSON lines
@@ -282,6 +285,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Some(Command::Eval(args)) => eval::run(args),
         Some(Command::Record(args)) => record::run(args),
+        Some(Command::Plot(args)) => plot::run(args),
         Some(Command::Circuit(args)) => circuit_cmd::run(args),
         Some(Command::Bench(args)) => bench::run(args),
         None => train(cli.train),

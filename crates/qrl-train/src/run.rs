@@ -167,6 +167,11 @@ impl Run {
         self.logs.as_mut().expect("logs are open once the run is")
     }
 
+    /// Lets the run go on to `total` steps (a benchmark times the stretch after the warm-up).
+    pub fn extend_to(&mut self, total: u64) {
+        self.config.total_steps = total;
+    }
+
     pub fn step(&self) -> u64 {
         self.counters.step
     }
