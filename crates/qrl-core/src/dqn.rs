@@ -232,7 +232,7 @@ impl ReplayMemory {
             *n = u64::from_le_bytes(b) as usize;
         }
         let [capacity, frame_len, next, len] = sizes;
-        if capacity == 0 || frame_len == 0 || next >= capacity || len > capacity || capacity.saturating_mul(frame_len) > 1 << 34 {
+        if capacity == 0 || frame_len == 0 || next >= capacity || len > capacity || (capacity as u64).saturating_mul(frame_len as u64) > 1 << 34 {
             return Err(corrupt("impossible sizes"));
         }
         let mut memory = Self::new(capacity, frame_len);
