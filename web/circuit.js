@@ -1,5 +1,6 @@
 // The circuit page: JavaScript only reads sliders and draws; the wasm module does all the maths.
 import init, { Circuit } from "./pkg/qrl_wasm.js";
+import { drawDiagram } from "./diagram.js";
 
 const QUBITS = 4;
 const LAYERS = 4;
@@ -15,52 +16,6 @@ const thetaPresets = {
   init: (n) => Array.from({ length: n }, () => gaussian(0.01 * Math.PI)),
   random: (n) => Array.from({ length: n }, () => gaussian(1)),
 };
-
-const svgNS = "http://www.w3.org/2000/svg";
-function svg(tag, attrs, text) {
-  const el = document.createElementNS(svgNS, tag);
-  for (const [k, v] of Object.entries(attrs)) el.setAttribute(k, v);
-  if (text !== undefined) el.textContent = text;
-  return el;
-}
-
-// Draws the gates where the simulation's own layout puts them; returns a function that writes
-// the current angle values under the gates.
-function drawDiagram(container, layout, qubits) {
-  const colWidth = 46, rowHeight = 44, left = 34, top = 18;
-  const columns = Math.max(...layout.map((g) => g.column)) + 1;
-  const width = left + columns * colWidth + 30, height = top + qubits * rowHeight;
-  const root = svg("svg", { width, height, viewBox: `0 0 ${width} ${height}`, role: "img" });
-  const y = (q) => top + q * rowHeight + 12;
-  const x = (c) => left + c * colWidth + colWidth / 2;
-  for (let q = 0; q < qubits; q++) {
-    root.append(svg("line", { class: "wire", x1: left - 6, y1: y(q), x2: width - 8, y2: y(q) }));
-    root.append(svg("text", { class: "label", x: 14, y: y(q) }, `q${q}`));
-    root.append(svg("text", { class: "label", x: width - 16, y: y(q) - 11 }, "Z"));
-  }
-  const valueLabels = [];
-  for (const g of layout) {
-    if (g.gate === "cz") {
-      root.append(svg("line", { class: "cz", x1: x(g.column), y1: y(g.control), x2: x(g.column), y2: y(g.target) }));
-      for (const q of [g.control, g.target]) root.append(svg("circle", { class: "dot", cx: x(g.column), cy: y(q), r: 4 }));
-      continue;
-    }
-    const isInput = g.angle.source === "input";
-    root.append(svg("rect", { class: isInput ? "box input" : "box", x: x(g.column) - 19, y: y(g.qubit) - 11, width: 38, height: 22, rx: 3 }));
-    const name = isInput ? `x${g.angle.index}` : `θ${g.angle.index}`;
-    root.append(svg("text", { class: "label", x: x(g.column), y: y(g.qubit) }, `R${g.axis.toLowerCase()}`));
-    const value = svg("text", { class: "value", x: x(g.column), y: y(g.qubit) + 21 }, name);
-    valueLabels.push({ el: value, angle: g.angle });
-    root.append(value);
-  }
-  container.replaceChildren(root);
-  return (theta, inputs) => {
-    for (const { el, angle } of valueLabels) {
-      const v = angle.source === "input" ? inputs[angle.index] : theta[angle.index];
-      el.textContent = v.toFixed(2);
-    }
-  };
-}
 
 function buildSliders(container, count, onInput) {
   const sliders = [];

@@ -229,6 +229,53 @@ impl QNetwork {
         Ok(&self.q)
     }
 
+    /// Q-values from given conv-stack features `[batch, 3136]` (what `pre` or `hidden` reads),
+    /// for looking at the head alone, as the paper's Q-value surfaces do. It overwrites the
+    /// head's activations: run `forward` again before a `backward`.
+    pub fn forward_head(&mut self, features: &[f32], batch: usize) -> Result<Vec<f32>, ModelError> {
+        let flat = self.conv3.output_len();
+        if features.len() != batch * flat {
+            return Err(ModelError::Config(format!("features batch has {} values, expected {batch} x {flat}", features.len())));
+        }
+        let tanh = self.config.latent_activation == LatentActivation::TanhPi;
+        let (mut latent, mut middle, mut q) = (Vec::new(), Vec::new(), Vec::new());
+        match &mut self.head {
+            Head::Hybrid { pre, pqc, post } => {
+                pre.forward(features, batch, &mut latent);
+                if tanh {
+                    tanh_pi_forward(&mut latent);
+                }
+                pqc.forward(&latent, batch, &mut middle)?;
+                post.forward(&middle, batch, &mut q);
+            }
+            Head::Classical { pre, hidden, post } => {
+                pre.forward(features, batch, &mut latent);
+                if tanh {
+                    tanh_pi_forward(&mut latent);
+                }
+                hidden.forward(&latent, batch, &mut middle);
+                relu_forward(&mut middle);
+                post.forward(&middle, batch, &mut q);
+            }
+            Head::Mnih { hidden, post } => {
+                hidden.forward(features, batch, &mut middle);
+                relu_forward(&mut middle);
+                post.forward(&middle, batch, &mut q);
+            }
+        }
+        Ok(q)
+    }
+
+    /// Each qubit's Bloch vector (<X>, <Y>, <Z>) for sample `b` of the last forward pass
+    /// (hybrid only).
+    pub fn bloch_vectors(&self, b: usize) -> Option<Vec<[f64; 3]>> {
+        let Head::Hybrid { pqc, .. } = &self.head else { return None };
+        let nl = self.config.latent_features();
+        let angles: Vec<f64> = self.latent.get(b * nl..(b + 1) * nl)?.iter().map(|&x| x as f64).collect();
+        let theta: Vec<f64> = pqc.theta.value.iter().map(|&t| t as f64).collect();
+        pqc.circuit.bloch_vectors(&theta, &angles).ok()
+    }
+
     /// Accumulates dLoss/d parameter into every `Param::grad`, given dLoss/dQ (`[batch, actions]`)
     /// for the batch of the last forward pass.
     pub fn backward(&mut self, grad_q: &[f32]) -> Result<(), ModelError> {

@@ -305,6 +305,32 @@ impl Recording {
         steps
     }
 
+    /// The recording's transitions as a replay memory (for fine-tuning on them). A terminal
+    /// step's next frame is never looked at (its target does not bootstrap), so the memory
+    /// stores the step's own frame in its place.
+    pub fn replay_memory(&self) -> crate::dqn::ReplayMemory {
+        let mut pre = FramePreprocessor::default();
+        let mut memory = crate::dqn::ReplayMemory::new(self.steps() + self.episodes.len().max(1) + 1, FRAME_LEN);
+        let mut frame = vec![0u8; FRAME_LEN];
+        let mut next = vec![0u8; FRAME_LEN];
+        for t in 0..self.steps() {
+            self.step_frame(t, &mut pre, &mut frame);
+            if self.episode_start[t] {
+                memory.start_episode(&frame);
+            }
+            let last_of_episode = t + 1 == self.steps() || self.episode_start[t + 1];
+            if last_of_episode {
+                next.copy_from_slice(&frame);
+            } else {
+                self.step_frame(t + 1, &mut pre, &mut next);
+            }
+            // A step cut off by the recording's length limit is stored as terminal too.
+            let done = self.done[t] || last_of_episode;
+            memory.push(self.action[t] as usize, self.reward[t], done, &next).expect("episodes start before their steps");
+        }
+        memory
+    }
+
     /// Step t's observation `[84, 84, 4]`, rebuilt from the raw frames.
     pub fn observation(&self, t: usize, pre: &mut FramePreprocessor, out: &mut [u8]) {
         let mut frames = vec![vec![0u8; FRAME_LEN]; STACK];

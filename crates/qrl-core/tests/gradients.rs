@@ -298,3 +298,20 @@ fn initialisation_follows_the_paper_and_the_seed() {
     assert_ne!(net.params()[0].value, other.params()[0].value);
 }
 
+
+#[test]
+fn the_head_alone_gives_the_whole_models_q_values_and_bloch_vectors_agree() {
+    let mut rng = Rng::seed(12);
+    let obs: Vec<u8> = (0..2 * OBS_LEN).map(|_| rng.below(256) as u8).collect();
+    for config in [ModelConfig::hybrid(4, 4, 3), ModelConfig::classical(4, 4, 3), ModelConfig::mnih(3)] {
+        let mut net = QNetwork::new(config.clone(), 3).unwrap();
+        let q = net.forward(&obs, 2).unwrap().to_vec();
+        let features = net.features().to_vec();
+        if let (Some(z), Some(bloch)) = (net.expectations().map(|z| z.to_vec()), net.bloch_vectors(1)) {
+            for (i, b) in bloch.iter().enumerate() {
+                assert!((b[2] - z[4 + i]).abs() < 1e-6, "qubit {i}");
+            }
+        }
+        assert_eq!(net.forward_head(&features, 2).unwrap(), q, "{:?}", config.kind);
+    }
+}

@@ -4,8 +4,14 @@
 //! runs and returns the result in a shape JavaScript can draw. Every failure reaches JavaScript
 //! as an exception whose message names the problem; nothing panics.
 
+use qrl_core::dqn::{Batch, Learner, ReplayMemory, UpdateConfig};
 use qrl_core::model::{QNetwork, OBS_LEN};
+use qrl_core::optim::{AdamConfig, LearningRates};
+use qrl_core::preprocess::{rgb, FramePreprocessor, SCREEN_LEN};
+use qrl_core::recording::Recording;
+use qrl_core::rng::Rng;
 use qrl_core::{checkpoint, circuit};
+use serde::{Deserialize, Serialize};
 use wasm_bindgen::prelude::*;
 
 fn to_js<T: serde::Serialize>(value: &T) -> Result<JsValue, JsError> {
@@ -117,5 +123,301 @@ impl Model {
     /// The model as checkpoint bytes, loadable by `train eval` and by this page.
     pub fn checkpoint(&self) -> Vec<u8> {
         checkpoint::save(&self.net, &self.info)
+    }
+
+    /// Everything the page shows of one observation:
+    /// `{q, greedy, latent, expectations, bloch: [[x, y, z] per qubit]}`.
+    pub fn analyze(&mut self, observation: &[u8]) -> Result<JsValue, JsError> {
+        let q = self.forward(observation)?;
+        let greedy = q.iter().enumerate().fold(0, |best, (a, &v)| if v > q[best] { a } else { best });
+        to_js(&Analysis {
+            greedy,
+            q,
+            latent: self.net.latent().to_vec(),
+            expectations: self.expectations(),
+            bloch: self.net.bloch_vectors(0).unwrap_or_default(),
+        })
+    }
+
+    /// Throws unless `replay` was recorded on this model's game with as many actions.
+    #[wasm_bindgen(js_name = checkCompatible)]
+    pub fn check_compatible(&self, replay: &Replay) -> Result<(), JsError> {
+        if replay.rec.game != self.info.game {
+            return Err(JsError::new(&format!("the recording is of {}, the model plays {}", replay.rec.game, self.info.game)));
+        }
+        if replay.rec.actions() != self.info.model.actions {
+            return Err(JsError::new("the recording and the model have different action sets"));
+        }
+        Ok(())
+    }
+
+    /// The mean conv-stack output (the `pre` layer's inputs) over steps `from..to` of a recording.
+    #[wasm_bindgen(js_name = meanFeatures)]
+    pub fn mean_features(&mut self, replay: &mut Replay, from: usize, to: usize) -> Result<Vec<f32>, JsError> {
+        let to = to.min(replay.rec.steps());
+        if from >= to {
+            return Err(JsError::new("an empty range of steps"));
+        }
+        let mut sum: Vec<f64> = Vec::new();
+        let mut observation = vec![0u8; OBS_LEN];
+        for t in from..to {
+            replay.rec.observation(t, &mut replay.pre, &mut observation);
+            self.net.forward(&observation, 1)?;
+            let features = self.net.features();
+            sum.resize(features.len(), 0.0);
+            sum.iter_mut().zip(features).for_each(|(s, &f)| *s += f as f64);
+        }
+        Ok(sum.into_iter().map(|s| (s / (to - from) as f64) as f32).collect())
+    }
+
+    /// The paper's Q-value surface: inputs `i` and `j` of the pre-processing layer swept over
+    /// `low..=high` on a `resolution x resolution` grid (i along rows... j along columns), all
+    /// other inputs held at `features`. Returns `[resolution, resolution, actions]`.
+    #[wasm_bindgen(js_name = qSurface)]
+    pub fn q_surface(&mut self, features: &[f32], i: usize, j: usize, low: f32, high: f32, resolution: usize) -> Result<Vec<f32>, JsError> {
+        if i >= features.len() || j >= features.len() || !(2..=128).contains(&resolution) || !(low < high) {
+            return Err(JsError::new("q_surface: inputs out of range"));
+        }
+        let n = resolution * resolution;
+        let mut batch = Vec::with_capacity(n * features.len());
+        let at = |k: usize| low + (high - low) * k as f32 / (resolution - 1) as f32;
+        for row in 0..resolution {
+            for col in 0..resolution {
+                let start = batch.len();
+                batch.extend_from_slice(features);
+                batch[start + i] = at(row);
+                batch[start + j] = at(col);
+            }
+        }
+        Ok(self.net.forward_head(&batch, n)?)
+    }
+}
+
+#[derive(Serialize)]
+struct Analysis {
+    q: Vec<f32>,
+    greedy: usize,
+    latent: Vec<f32>,
+    expectations: Vec<f64>,
+    bloch: Vec<[f64; 3]>,
+}
+
+/// A recorded game: raw frames and the native model's numbers per step.
+#[wasm_bindgen]
+pub struct Replay {
+    rec: Recording,
+    pre: FramePreprocessor,
+}
+
+#[derive(Serialize)]
+struct RecordedStep<'a> {
+    action: u8,
+    reward: f32,
+    done: bool,
+    episode_start: bool,
+    screen: u32,
+    q: &'a [f32],
+    latent: &'a [f32],
+    expectations: &'a [f32],
+}
+
+#[wasm_bindgen]
+impl Replay {
+    /// Parses a recording's payload (the page has already gunzipped the file).
+    #[wasm_bindgen(js_name = fromBytes)]
+    pub fn from_bytes(payload: &[u8]) -> Result<Replay, JsError> {
+        Ok(Replay { rec: Recording::parse(payload)?, pre: FramePreprocessor::default() })
+    }
+
+    #[wasm_bindgen(getter)]
+    pub fn steps(&self) -> usize {
+        self.rec.steps()
+    }
+
+    #[wasm_bindgen(getter, js_name = frameCount)]
+    pub fn frame_count(&self) -> usize {
+        self.rec.frame_count()
+    }
+
+    /// `{game, model, checkpoint_step, epsilon, seed, action_names, episodes}`.
+    #[wasm_bindgen(getter)]
+    pub fn info(&self) -> Result<JsValue, JsError> {
+        #[derive(Serialize)]
+        struct Info<'a> {
+            game: &'a str,
+            model: &'a qrl_core::model::ModelConfig,
+            checkpoint_step: u64,
+            epsilon: f64,
+            seed: u64,
+            action_names: &'a [String],
+            episodes: &'a [qrl_core::recording::EpisodeSummary],
+        }
+        let r = &self.rec;
+        to_js(&Info {
+            game: &r.game,
+            model: &r.model,
+            checkpoint_step: r.checkpoint_step,
+            epsilon: r.epsilon,
+            seed: r.seed,
+            action_names: &r.action_names,
+            episodes: &r.episodes,
+        })
+    }
+
+    fn check_step(&self, step: usize) -> Result<(), JsError> {
+        if step < self.rec.steps() {
+            Ok(())
+        } else {
+            Err(JsError::new(&format!("step {step} is past the recording's {} steps", self.rec.steps())))
+        }
+    }
+
+    /// Frame `frame` as 210x160 RGBA pixels.
+    #[wasm_bindgen(js_name = screenRgba)]
+    pub fn screen_rgba(&self, frame: usize) -> Result<Vec<u8>, JsError> {
+        if frame >= self.rec.frame_count() {
+            return Err(JsError::new(&format!("frame {frame} is past the recording's {} frames", self.rec.frame_count())));
+        }
+        let mut out = Vec::with_capacity(SCREEN_LEN * 4);
+        for &index in self.rec.screen(frame) {
+            let [r, g, b] = rgb(index);
+            out.extend_from_slice(&[r, g, b, 255]);
+        }
+        Ok(out)
+    }
+
+    /// Step `step`'s observation, 84x84x4 bytes rebuilt from the raw frames by core's pipeline.
+    pub fn observation(&mut self, step: usize) -> Result<Vec<u8>, JsError> {
+        self.check_step(step)?;
+        let mut out = vec![0u8; OBS_LEN];
+        self.rec.observation(step, &mut self.pre, &mut out);
+        Ok(out)
+    }
+
+    /// What was recorded at step `step`: `{action, reward, done, episode_start, screen, q, latent, expectations}`.
+    pub fn recorded(&self, step: usize) -> Result<JsValue, JsError> {
+        self.check_step(step)?;
+        let r = &self.rec;
+        let slice = |v: &'_ [f32], t: usize| -> std::ops::Range<usize> {
+            let width = v.len() / r.steps();
+            t * width..(t + 1) * width
+        };
+        to_js(&RecordedStep {
+            action: r.action[step],
+            reward: r.reward[step],
+            done: r.done[step],
+            episode_start: r.episode_start[step],
+            screen: r.obs_frame[step],
+            q: &r.q[slice(&r.q, step)],
+            latent: &r.latent[slice(&r.latent, step)],
+            expectations: &r.expectations[slice(&r.expectations, step)],
+        })
+    }
+
+    /// Every recorded Q-value, `[steps, actions]` (for the timeline).
+    #[wasm_bindgen(js_name = recordedQ)]
+    pub fn recorded_q(&self) -> Vec<f32> {
+        self.rec.q.clone()
+    }
+}
+
+/// What the page may set for fine-tuning.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FineTuneSettings {
+    /// Learning rate per group; 0 freezes a group.
+    rates: LearningRates,
+    reward_scale: f64,
+    batch_size: usize,
+    #[serde(default = "default_gamma")]
+    gamma: f64,
+    /// Refresh the target network every this many updates.
+    #[serde(default = "default_target_every")]
+    target_every: u64,
+    #[serde(default)]
+    seed: u64,
+}
+
+fn default_gamma() -> f64 {
+    0.99
+}
+fn default_target_every() -> u64 {
+    100
+}
+
+/// TD learning with a target network on a recording's transitions: the trainer's own update.
+#[wasm_bindgen]
+pub struct FineTuner {
+    learner: Learner,
+    info: checkpoint::CheckpointInfo,
+    memory: ReplayMemory,
+    rng: Rng,
+    batch: Batch,
+    batch_size: usize,
+    target_every: u64,
+    updates: u64,
+}
+
+#[wasm_bindgen]
+impl FineTuner {
+    #[wasm_bindgen(constructor)]
+    pub fn new(model: &Model, replay: &Replay, settings: JsValue) -> Result<FineTuner, JsError> {
+        model.check_compatible(replay)?;
+        let s: FineTuneSettings = serde_wasm_bindgen::from_value(settings).map_err(|e| JsError::new(&format!("fine-tune settings: {e}")))?;
+        let check = |ok: bool, what: &str| if ok { Ok(()) } else { Err(JsError::new(what)) };
+        check((1..=256).contains(&s.batch_size), "batch size must be between 1 and 256")?;
+        check(s.reward_scale > 0.0 && s.reward_scale.is_finite(), "reward scale must be positive")?;
+        check((0.0..=1.0).contains(&s.gamma), "gamma must be between 0 and 1")?;
+        check(s.target_every > 0, "the target network must be refreshed every 1 or more updates")?;
+        for group in qrl_core::optim::GROUPS {
+            let rate = s.rates.get(group).unwrap_or_default();
+            check(rate >= 0.0 && rate.is_finite() && rate < 1.0, "learning rates must be between 0 and 1")?;
+        }
+        let config = UpdateConfig { gamma: s.gamma, reward_scale: s.reward_scale, learning_rates: s.rates, adam: AdamConfig::default() };
+        Ok(FineTuner {
+            learner: Learner::new(model.net.clone(), config),
+            info: model.info.clone(),
+            memory: replay.rec.replay_memory(),
+            rng: Rng::stream(s.seed, "fine-tune"),
+            batch: Batch::default(),
+            batch_size: s.batch_size,
+            target_every: s.target_every,
+            updates: 0,
+        })
+    }
+
+    /// Runs `n` updates; returns `{updates, loss, mean_max_q}` (means over the `n`).
+    pub fn step(&mut self, n: usize) -> Result<JsValue, JsError> {
+        let (mut loss, mut max_q) = (0.0, 0.0);
+        for _ in 0..n {
+            self.memory.sample(&mut self.rng, self.batch_size, &mut self.batch)?;
+            let stats = self.learner.update(&self.batch)?;
+            loss += stats.loss;
+            max_q += stats.mean_max_q;
+            self.updates += 1;
+            if self.updates % self.target_every == 0 {
+                self.learner.sync_target();
+            }
+        }
+        #[derive(Serialize)]
+        struct Progress {
+            updates: u64,
+            loss: f64,
+            mean_max_q: f64,
+        }
+        to_js(&Progress { updates: self.updates, loss: loss / n.max(1) as f64, mean_max_q: max_q / n.max(1) as f64 })
+    }
+
+    /// Changes the learning rates (`{conv1, ..., post}`) without losing Adam's state.
+    #[wasm_bindgen(js_name = setRates)]
+    pub fn set_rates(&mut self, rates: JsValue) -> Result<(), JsError> {
+        let rates: LearningRates = serde_wasm_bindgen::from_value(rates).map_err(|e| JsError::new(&format!("learning rates: {e}")))?;
+        self.learner.adam.rates = rates;
+        Ok(())
+    }
+
+    /// The fine-tuned model as checkpoint bytes (for the page's panels and for download).
+    pub fn checkpoint(&self) -> Vec<u8> {
+        checkpoint::save(&self.learner.online, &self.info)
     }
 }

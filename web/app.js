@@ -1,0 +1,578 @@
+// The playground. JavaScript here fetches files, reads controls and draws; every number it shows
+// comes from the wasm module (the trainer's own Rust code): preprocessing, the network, the
+// circuit, fine-tuning (in finetune-worker.js).
+import init, { Circuit, Model, Replay } from "./pkg/qrl_wasm.js";
+import { drawDiagram } from "./diagram.js";
+
+const GAMES = {
+  pong: { checkpoint: "assets/pong.safetensors", recording: "assets/pong.qrlrec" },
+  breakout: { checkpoint: "assets/breakout.safetensors", recording: "assets/breakout.qrlrec" },
+};
+const GROUPS = ["conv1", "conv2", "conv3", "pre", "pqc", "hidden", "post"];
+const MAX_FILE_BYTES = 64 * 1024 * 1024;
+const STEPS_PER_SECOND = 15; // 1× speed: the agent acts every 4 frames of a 60 Hz console
+const ACTION_COLOURS = ["#7a869a", "#2b7bd6", "#d6552b"];
+
+const $ = (id) => document.getElementById(id);
+const status = $("status");
+
+const state = {
+  game: "pong",
+  model: null, // the model the panels show (replaced by fine-tuned snapshots)
+  modelBytes: null, // its checkpoint bytes
+  replay: null,
+  recordingBytes: null, // the recording's payload, for the worker
+  recordedQ: null,
+  step: 0,
+  playing: false,
+  speed: 1,
+  circuitAngles: null,
+  episodeMean: null, // mean conv features of the current episode, for the Q-surface
+  finetune: { worker: null, running: false, losses: [], meanQ: [], started: 0, updates: 0 },
+};
+
+function say(text, isError = false) {
+  status.textContent = text;
+  status.classList.toggle("error", isError);
+}
+
+// ---- loading -------------------------------------------------------------------------------
+
+async function gunzipIfNeeded(bytes) {
+  if (bytes[0] !== 0x1f || bytes[1] !== 0x8b) return bytes;
+  const stream = new Blob([bytes]).stream().pipeThrough(new DecompressionStream("gzip"));
+  try {
+    return new Uint8Array(await new Response(stream).arrayBuffer());
+  } catch {
+    throw new Error("the file looks gzip-compressed but does not decompress (truncated?)");
+  }
+}
+
+async function fetchBytes(url) {
+  const response = await fetch(url);
+  if (!response.ok) throw new Error(`${url}: HTTP ${response.status}`);
+  return new Uint8Array(await response.arrayBuffer());
+}
+
+// Installs a model and a recording together, or changes nothing and throws.
+function install(modelBytes, recordingPayload) {
+  const model = Model.fromCheckpoint(modelBytes);
+  const replay = Replay.fromBytes(recordingPayload);
+  model.checkCompatible(replay);
+  stopFinetune();
+  state.model?.free();
+  state.replay?.free();
+  Object.assign(state, { model, modelBytes, replay, recordingBytes: recordingPayload, recordedQ: replay.recordedQ(), episodeMean: null });
+  state.game = model.info.game;
+  $("game").value = state.game in GAMES ? state.game : "pong";
+  $("scrub").max = String(replay.steps - 1);
+  setupCircuit();
+  drawTimeline();
+  resetCharts();
+  show(Math.min(state.step, replay.steps - 1));
+}
+
+async function loadGame(game, step = 0) {
+  say(`Loading ${game}…`);
+  const files = GAMES[game];
+  const [checkpoint, recording] = await Promise.all([fetchBytes(files.checkpoint), fetchBytes(files.recording)]);
+  state.step = step;
+  install(checkpoint, await gunzipIfNeeded(recording));
+  describe();
+}
+
+function describe() {
+  const info = state.model.info;
+  const r = state.replay.info;
+  const episodes = r.episodes.map((e) => e.return).join(", ");
+  say(`${info.game}: ${info.model.kind} model (n=${info.model.qubits}, L=${info.model.layers}, ${state.model.parameterCount.toLocaleString()} parameters) trained ${info.step.toLocaleString()} steps; recording of ${state.replay.steps} steps, episode returns ${episodes}.`);
+}
+
+// ---- one frame -------------------------------------------------------------------------------
+
+const screenCtx = $("screen").getContext("2d");
+const obsCtx = [...document.querySelectorAll("canvas.obs")].map((c) => c.getContext("2d"));
+
+function show(step) {
+  const t0 = performance.now();
+  const { replay, model } = state;
+  state.step = step;
+  const recorded = replay.recorded(step);
+  const rgba = replay.screenRgba(recorded.screen);
+  screenCtx.putImageData(new ImageData(new Uint8ClampedArray(rgba.buffer, rgba.byteOffset, rgba.length), 160, 210), 0, 0);
+  const observation = replay.observation(step);
+  drawObservation(observation);
+  const a = model.analyze(observation);
+  drawQ(a, recorded);
+  drawBloch(a.bloch);
+  state.circuitAngles?.(a.latent);
+  drawLatent(a.latent);
+  drawTimelineMarker();
+  $("scrub").value = String(step);
+  $("step-label").value = `${step} / ${replay.steps - 1}`;
+  $("reward-line").textContent = `reward ${recorded.reward}${recorded.done ? " · episode ends" : ""}${recorded.episode_start ? " · episode starts" : ""}`;
+  const ms = performance.now() - t0;
+  state.frameMs = state.frameMs === undefined ? ms : 0.9 * state.frameMs + 0.1 * ms;
+  $("timing").textContent = `${state.frameMs.toFixed(1)} ms per frame`;
+  document.body.dataset.step = String(step);
+  saveUrl();
+}
+
+function drawObservation(observation) {
+  for (let k = 0; k < 4; k++) {
+    const img = new ImageData(84, 84);
+    for (let p = 0; p < 84 * 84; p++) {
+      const v = observation[p * 4 + k];
+      img.data.set([v, v, v, 255], p * 4);
+    }
+    obsCtx[k].putImageData(img, 0, 0);
+  }
+}
+
+function drawQ(analysis, recorded) {
+  const names = state.replay.info.action_names;
+  const container = $("q-bars");
+  const q = analysis.q;
+  const scale = Math.max(...q.map(Math.abs), ...recorded.q.map(Math.abs), 1e-6);
+  container.replaceChildren(
+    ...q.map((value, a) => {
+      const row = document.createElement("div");
+      row.className = "qrow";
+      const label = document.createElement("span");
+      label.textContent = names[a];
+      const bar = document.createElement("div");
+      bar.className = "bar";
+      const fill = document.createElement("span");
+      fill.style.background = ACTION_COLOURS[a % ACTION_COLOURS.length];
+      fill.style.left = `${50 + Math.min(0, value / scale) * 50}%`;
+      fill.style.width = `${(Math.abs(value) / scale) * 50}%`;
+      bar.append(fill);
+      const number = document.createElement("output");
+      number.className = "q-value";
+      number.dataset.action = String(a);
+      number.value = value.toFixed(5);
+      const tags = document.createElement("span");
+      tags.className = "tags";
+      tags.textContent = [a === analysis.greedy ? "greedy" : "", a === recorded.action ? "taken" : ""].filter(Boolean).join(" · ");
+      row.append(label, bar, number, tags);
+      return row;
+    }),
+  );
+  const diff = Math.max(...q.map((v, a) => Math.abs(v - recorded.q[a])));
+  container.dataset.maxDiff = String(diff);
+  $("q-parity").textContent = state.finetune.updates > 0
+    ? `fine-tuned model (${state.finetune.updates} updates); the native model recorded ${recorded.q.map((v) => v.toFixed(4)).join(", ")}`
+    : `the native trainer recorded ${recorded.q.map((v) => v.toFixed(5)).join(", ")}: largest difference ${diff.toExponential(1)}`;
+}
+
+// A Bloch sphere in a simple oblique projection: x to the right, z up, y receding.
+function drawBloch(bloch) {
+  const container = $("bloch");
+  if (container.children.length !== bloch.length) {
+    container.replaceChildren(...bloch.map((_, q) => {
+      const figure = document.createElement("figure");
+      const canvas = Object.assign(document.createElement("canvas"), { width: 120, height: 120 });
+      const caption = document.createElement("figcaption");
+      figure.append(canvas, caption);
+      return figure;
+    }));
+  }
+  bloch.forEach(([x, y, z], q) => {
+    const figure = container.children[q];
+    const ctx = figure.querySelector("canvas").getContext("2d");
+    const c = 60, r = 48;
+    const project = (vx, vy, vz) => [c + r * (vx + 0.35 * vy), c - r * (vz + 0.35 * vy)];
+    ctx.clearRect(0, 0, 120, 120);
+    ctx.strokeStyle = "#c5cbd6";
+    ctx.beginPath(); ctx.arc(c, c, r, 0, 2 * Math.PI); ctx.stroke();
+    ctx.beginPath(); ctx.ellipse(c, c, r, r * 0.35, 0, 0, 2 * Math.PI); ctx.stroke();
+    ctx.strokeStyle = "#e3e6ec";
+    ctx.beginPath(); ctx.moveTo(c, c - r); ctx.lineTo(c, c + r); ctx.stroke();
+    const [px, py] = project(x, y, z);
+    ctx.strokeStyle = "#2b7bd6"; ctx.lineWidth = 3;
+    ctx.beginPath(); ctx.moveTo(c, c); ctx.lineTo(px, py); ctx.stroke();
+    ctx.lineWidth = 1;
+    ctx.fillStyle = "#2b7bd6"; ctx.beginPath(); ctx.arc(px, py, 4, 0, 2 * Math.PI); ctx.fill();
+    ctx.fillStyle = "#5c6475"; ctx.font = "10px sans-serif"; ctx.fillText("|0⟩", c + 4, c - r + 10); ctx.fillText("|1⟩", c + 4, c + r - 2);
+    const caption = figure.querySelector("figcaption");
+    caption.textContent = `q${q}: ⟨Z⟩ ${z.toFixed(3)} · |r| ${Math.hypot(x, y, z).toFixed(2)}`;
+    caption.dataset.z = String(z);
+  });
+}
+
+function setupCircuit() {
+  const config = state.model.info.model;
+  const container = $("diagram");
+  if (config.kind !== "hybrid") {
+    state.circuitAngles = null;
+    container.textContent = "This model has no circuit.";
+    return;
+  }
+  const circuit = new Circuit(config.qubits, config.layers);
+  const showAngles = drawDiagram(container, circuit.layout(), config.qubits);
+  circuit.free();
+  state.circuitAngles = (latent) => showAngles(null, latent);
+}
+
+function drawLatent(latent) {
+  const canvas = $("latent");
+  const ctx = canvas.getContext("2d");
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  if (!latent.length) return;
+  const w = canvas.width / latent.length, mid = canvas.height / 2;
+  const scale = Math.max(Math.PI, ...latent.map(Math.abs));
+  ctx.strokeStyle = "#9aa3b5"; ctx.beginPath(); ctx.moveTo(0, mid); ctx.lineTo(canvas.width, mid); ctx.stroke();
+  latent.forEach((v, k) => {
+    const h = (v / scale) * (mid - 12);
+    ctx.fillStyle = v >= 0 ? "#2b7bd6" : "#d6552b";
+    ctx.fillRect(k * w + 2, mid - Math.max(h, 0), w - 4, Math.abs(h));
+    ctx.fillStyle = "#5c6475"; ctx.font = "9px sans-serif";
+    ctx.fillText(`x${k}`, k * w + 3, canvas.height - 1);
+  });
+  ctx.fillStyle = "#5c6475"; ctx.fillText(`±${scale.toFixed(2)}`, 2, 10);
+}
+
+// ---- the episode timeline ----------------------------------------------------------------------
+
+let timelineImage = null;
+function drawTimeline() {
+  const canvas = $("timeline");
+  const ctx = canvas.getContext("2d");
+  const q = state.recordedQ, actions = state.replay.info.action_names.length, steps = state.replay.steps;
+  const lo = Math.min(...q), hi = Math.max(...q);
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  for (let a = 0; a < actions; a++) {
+    ctx.strokeStyle = ACTION_COLOURS[a % ACTION_COLOURS.length];
+    ctx.beginPath();
+    for (let t = 0; t < steps; t++) {
+      const x = (t / Math.max(1, steps - 1)) * canvas.width;
+      const y = canvas.height - 6 - ((q[t * actions + a] - lo) / (hi - lo || 1)) * (canvas.height - 12);
+      t === 0 ? ctx.moveTo(x, y) : ctx.lineTo(x, y);
+    }
+    ctx.stroke();
+  }
+  ctx.fillStyle = "#5c6475"; ctx.font = "10px sans-serif";
+  ctx.fillText(hi.toFixed(3), 2, 10); ctx.fillText(lo.toFixed(3), 2, canvas.height - 2);
+  timelineImage = ctx.getImageData(0, 0, canvas.width, canvas.height);
+}
+
+function drawTimelineMarker() {
+  const canvas = $("timeline");
+  const ctx = canvas.getContext("2d");
+  if (timelineImage) ctx.putImageData(timelineImage, 0, 0);
+  const x = (state.step / Math.max(1, state.replay.steps - 1)) * canvas.width;
+  ctx.strokeStyle = "#1d2330"; ctx.beginPath(); ctx.moveTo(x, 0); ctx.lineTo(x, canvas.height); ctx.stroke();
+}
+
+$("timeline").addEventListener("click", (e) => {
+  const rect = e.target.getBoundingClientRect();
+  const step = Math.round(((e.clientX - rect.left) / rect.width) * (state.replay.steps - 1));
+  show(Math.max(0, Math.min(state.replay.steps - 1, step)));
+});
+
+// ---- playback ------------------------------------------------------------------------------------
+
+let lastTick = 0, carry = 0;
+function tick(now) {
+  if (!state.playing) return;
+  carry += ((now - lastTick) / 1000) * STEPS_PER_SECOND * state.speed;
+  lastTick = now;
+  if (carry >= 1) {
+    const advance = Math.floor(carry);
+    carry -= advance;
+    const next = state.step + advance;
+    if (next >= state.replay.steps) {
+      setPlaying(false);
+      show(state.replay.steps - 1);
+      return;
+    }
+    show(next);
+  }
+  requestAnimationFrame(tick);
+}
+
+function setPlaying(on) {
+  state.playing = on;
+  $("play").textContent = on ? "Pause" : "Play";
+  if (on) {
+    if (state.step >= state.replay.steps - 1) state.step = 0;
+    lastTick = performance.now();
+    carry = 0;
+    requestAnimationFrame(tick);
+  }
+}
+
+$("play").addEventListener("click", () => setPlaying(!state.playing));
+$("back").addEventListener("click", () => show(Math.max(0, state.step - 1)));
+$("forward").addEventListener("click", () => show(Math.min(state.replay.steps - 1, state.step + 1)));
+$("scrub").addEventListener("input", (e) => show(Number(e.target.value)));
+$("speed").addEventListener("change", (e) => { state.speed = Number(e.target.value); saveUrl(); });
+$("game").addEventListener("change", (e) => loadGame(e.target.value).catch((err) => say(`Could not load ${e.target.value}: ${err.message}`, true)));
+document.addEventListener("keydown", (e) => {
+  if (e.target.tagName === "INPUT" || e.target.tagName === "SELECT") return;
+  if (e.key === "ArrowLeft") show(Math.max(0, state.step - 1));
+  if (e.key === "ArrowRight") show(Math.min(state.replay.steps - 1, state.step + 1));
+  if (e.key === " ") { e.preventDefault(); setPlaying(!state.playing); }
+});
+
+// ---- Q-value surfaces --------------------------------------------------------------------------
+
+function currentEpisode() {
+  const episodes = state.replay.info.episodes;
+  return episodes.find((e) => state.step >= e.first_step && state.step < e.first_step + e.steps) ?? episodes[0];
+}
+
+$("surface-go").addEventListener("click", async () => {
+  const out = $("surface-status");
+  try {
+    const i = Number($("surface-i").value), j = Number($("surface-j").value), range = Number($("surface-range").value);
+    const episode = currentEpisode();
+    if (!state.episodeMean || state.episodeMean.episode !== episode.first_step) {
+      out.textContent = `averaging the conv features over ${episode.steps} steps…`;
+      await new Promise((r) => setTimeout(r, 20));
+      state.episodeMean = { episode: episode.first_step, features: state.model.meanFeatures(state.replay, episode.first_step, episode.first_step + episode.steps) };
+    }
+    const resolution = 48;
+    const values = state.model.qSurface(state.episodeMean.features, i, j, 0, range, resolution);
+    drawSurfaces(values, resolution, range, i, j);
+    out.textContent = "";
+  } catch (err) {
+    out.textContent = err.message;
+  }
+});
+
+function drawSurfaces(values, resolution, range, i, j) {
+  const actions = state.replay.info.action_names.length;
+  const lo = Math.min(...values), hi = Math.max(...values);
+  const container = $("surfaces");
+  container.replaceChildren(...state.replay.info.action_names.map((name, a) => {
+    const figure = document.createElement("figure");
+    const canvas = Object.assign(document.createElement("canvas"), { width: resolution, height: resolution, className: "pixelated surface" });
+    const ctx = canvas.getContext("2d");
+    const img = new ImageData(resolution, resolution);
+    for (let row = 0; row < resolution; row++) {
+      for (let col = 0; col < resolution; col++) {
+        const v = (values[(row * resolution + col) * actions + a] - lo) / (hi - lo || 1);
+        // dark blue to yellow
+        img.data.set([Math.round(40 + 215 * v), Math.round(30 + 200 * v), Math.round(120 - 90 * v), 255], ((resolution - 1 - row) * resolution + col) * 4);
+      }
+    }
+    ctx.putImageData(img, 0, 0);
+    const caption = document.createElement("figcaption");
+    caption.textContent = `Q(${name}): input ${i} up (0–${range}), input ${j} across`;
+    figure.append(canvas, caption);
+    return figure;
+  }));
+  const legend = document.createElement("p");
+  legend.className = "muted";
+  legend.textContent = `colour from ${lo.toFixed(4)} (dark) to ${hi.toFixed(4)} (light)`;
+  container.append(legend);
+}
+
+// ---- fine-tuning in a worker ---------------------------------------------------------------------
+
+function buildGroupControls() {
+  const container = $("ft-groups");
+  container.replaceChildren(...GROUPS.map((group) => {
+    const label = document.createElement("label");
+    const on = Object.assign(document.createElement("input"), { type: "checkbox", id: `ft-on-${group}`, checked: group === "pqc" || group === "post" });
+    const rate = Object.assign(document.createElement("input"), { type: "number", id: `ft-lr-${group}`, min: "0", max: "0.5", step: "0.0001", value: "0.0025" });
+    rate.className = "rate";
+    label.append(on, ` ${group} `, rate);
+    return label;
+  }));
+  for (const input of container.querySelectorAll("input")) input.addEventListener("change", () => { sendRates(); saveUrl(); });
+}
+
+function rates() {
+  return Object.fromEntries(GROUPS.map((g) => [g, $(`ft-on-${g}`).checked ? Math.max(0, Number($(`ft-lr-${g}`).value) || 0) : 0]));
+}
+
+function sendRates() {
+  if (state.finetune.worker) state.finetune.worker.postMessage({ type: "rates", rates: rates() });
+}
+
+function resetCharts() {
+  Object.assign(state.finetune, { losses: [], meanQ: [], updates: 0 });
+  drawChart($("ft-loss"), []);
+  drawChart($("ft-q"), []);
+  $("ft-download").disabled = true;
+  $("ft-status").textContent = "";
+}
+
+function drawChart(canvas, values) {
+  const ctx = canvas.getContext("2d");
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  if (values.length < 2) return;
+  const lo = Math.min(...values), hi = Math.max(...values);
+  ctx.strokeStyle = "#2b7bd6";
+  ctx.beginPath();
+  values.forEach((v, k) => {
+    const x = (k / (values.length - 1)) * canvas.width;
+    const y = canvas.height - 4 - ((v - lo) / (hi - lo || 1)) * (canvas.height - 16);
+    k === 0 ? ctx.moveTo(x, y) : ctx.lineTo(x, y);
+  });
+  ctx.stroke();
+  ctx.fillStyle = "#5c6475"; ctx.font = "10px sans-serif";
+  ctx.fillText(hi.toPrecision(3), 2, 10); ctx.fillText(lo.toPrecision(3), 2, canvas.height - 2);
+}
+
+function startFinetune() {
+  const ft = state.finetune;
+  if (ft.running) return;
+  if (!ft.worker) {
+    ft.worker = new Worker("finetune-worker.js", { type: "module" });
+    ft.worker.onmessage = onWorkerMessage;
+    ft.worker.onerror = (e) => { $("ft-status").textContent = `the fine-tune worker failed: ${e.message}`; stopFinetune(); };
+    const settings = { rates: rates(), reward_scale: Number($("ft-scale").value), batch_size: Number($("ft-batch").value), seed: 0 };
+    ft.worker.postMessage({ type: "start", checkpoint: state.modelBytes, recording: state.recordingBytes, settings });
+    ft.started = performance.now();
+    ft.startUpdates = ft.updates;
+  } else {
+    ft.worker.postMessage({ type: "resume" });
+  }
+  ft.running = true;
+  $("ft-start").disabled = true;
+  $("ft-stop").disabled = false;
+  $("ft-status").textContent = "starting…";
+}
+
+function stopFinetune() {
+  const ft = state.finetune;
+  if (ft.worker && ft.running) ft.worker.postMessage({ type: "stop" });
+  ft.running = false;
+  $("ft-start").disabled = false;
+  $("ft-start").textContent = ft.worker ? "Resume" : "Start";
+  $("ft-stop").disabled = true;
+}
+
+function endFinetune() {
+  const ft = state.finetune;
+  ft.worker?.terminate();
+  ft.worker = null;
+  stopFinetune();
+}
+
+function onWorkerMessage({ data }) {
+  const ft = state.finetune;
+  if (data.type === "error") {
+    $("ft-status").textContent = data.message;
+    endFinetune();
+    return;
+  }
+  if (data.type === "progress") {
+    ft.updates = data.updates;
+    ft.losses.push(data.loss);
+    ft.meanQ.push(data.mean_max_q);
+    drawChart($("ft-loss"), ft.losses);
+    drawChart($("ft-q"), ft.meanQ);
+    const seconds = (performance.now() - ft.started) / 1000;
+    $("ft-status").textContent = `${data.updates} updates · ${(data.updates / Math.max(seconds, 1e-3)).toFixed(1)} updates/s · loss ${data.loss.toPrecision(3)}`;
+    $("ft-status").dataset.updates = String(data.updates);
+    $("ft-status").dataset.losses = JSON.stringify(ft.losses);
+  }
+  if (data.type === "checkpoint") {
+    try {
+      const model = Model.fromCheckpoint(data.bytes);
+      state.model.free();
+      state.model = model;
+      state.modelBytes = data.bytes;
+      $("ft-download").disabled = false;
+      show(state.step);
+    } catch (err) {
+      $("ft-status").textContent = `the fine-tuned model could not be loaded: ${err.message}`;
+    }
+  }
+}
+
+$("ft-start").addEventListener("click", startFinetune);
+$("ft-stop").addEventListener("click", stopFinetune);
+$("ft-download").addEventListener("click", () => {
+  const url = URL.createObjectURL(new Blob([state.modelBytes], { type: "application/octet-stream" }));
+  const link = Object.assign(document.createElement("a"), { href: url, download: `${state.game}-finetuned.safetensors` });
+  link.click();
+  setTimeout(() => URL.revokeObjectURL(url), 1000);
+});
+for (const id of ["ft-scale", "ft-batch"]) $(id).addEventListener("change", saveUrl);
+
+// ---- bring your own files -------------------------------------------------------------------------
+
+async function openFiles(files) {
+  let modelBytes = state.modelBytes, recording = state.recordingBytes;
+  try {
+    for (const file of files) {
+      if (file.size > MAX_FILE_BYTES) throw new Error(`${file.name} is ${(file.size / 1e6).toFixed(0)} MB; the page takes files up to ${MAX_FILE_BYTES / 1e6} MB`);
+      const bytes = await gunzipIfNeeded(new Uint8Array(await file.arrayBuffer()));
+      const magic = new TextDecoder().decode(bytes.slice(0, 8));
+      if (magic === "QRLREC01") recording = bytes;
+      else if (bytes.length >= 8) modelBytes = bytes; // safetensors: the checkpoint loader says what is wrong
+      else throw new Error(`${file.name} is neither a checkpoint nor a recording`);
+    }
+    // Check before replacing anything, so that a bad file leaves the current state.
+    const model = Model.fromCheckpoint(modelBytes);
+    const replay = Replay.fromBytes(recording);
+    model.checkCompatible(replay);
+    model.free();
+    replay.free();
+    endFinetune();
+    state.step = 0;
+    install(modelBytes, recording);
+    describe();
+  } catch (err) {
+    say(`Not loaded: ${err.message}. The current model and recording are unchanged.`, true);
+  }
+}
+
+$("files").addEventListener("change", (e) => { openFiles([...e.target.files]); e.target.value = ""; });
+const drop = $("drop");
+window.addEventListener("dragover", (e) => { e.preventDefault(); drop.hidden = false; });
+window.addEventListener("dragleave", (e) => { if (e.relatedTarget === null) drop.hidden = true; });
+window.addEventListener("drop", (e) => { e.preventDefault(); drop.hidden = true; openFiles([...e.dataTransfer.files]); });
+
+// ---- state in the URL -----------------------------------------------------------------------------
+
+let urlTimer = 0;
+function saveUrl() {
+  clearTimeout(urlTimer);
+  urlTimer = setTimeout(() => {
+    const params = new URLSearchParams();
+    params.set("game", state.game);
+    params.set("step", String(state.step));
+    params.set("speed", String(state.speed));
+    params.set("open", [...document.querySelectorAll("details.panel")].filter((d) => d.open).map((d) => d.id.replace("panel-", "")).join(","));
+    params.set("train", GROUPS.filter((g) => $(`ft-on-${g}`).checked).join(","));
+    for (const g of GROUPS) params.set(`lr.${g}`, $(`ft-lr-${g}`).value);
+    params.set("scale", $("ft-scale").value);
+    params.set("batch", $("ft-batch").value);
+    history.replaceState(null, "", `#${params}`);
+  }, 150);
+}
+
+function restoreUrl() {
+  const params = new URLSearchParams(location.hash.slice(1));
+  const open = params.get("open");
+  if (open !== null) {
+    const ids = new Set(open.split(","));
+    for (const d of document.querySelectorAll("details.panel")) d.open = ids.has(d.id.replace("panel-", ""));
+  }
+  const train = params.get("train");
+  if (train !== null) for (const g of GROUPS) $(`ft-on-${g}`).checked = train.split(",").includes(g);
+  for (const g of GROUPS) if (params.has(`lr.${g}`)) $(`ft-lr-${g}`).value = params.get(`lr.${g}`);
+  if (params.has("scale")) $("ft-scale").value = params.get("scale");
+  if (params.has("batch")) $("ft-batch").value = params.get("batch");
+  if (params.has("speed")) { state.speed = Number(params.get("speed")) || 1; $("speed").value = String(state.speed); }
+  return { game: params.get("game") in GAMES ? params.get("game") : "pong", step: Math.max(0, Number(params.get("step")) || 0) };
+}
+for (const d of document.querySelectorAll("details.panel")) d.addEventListener("toggle", saveUrl);
+
+// ---- start ----------------------------------------------------------------------------------------
+
+async function main() {
+  await init();
+  buildGroupControls();
+  const { game, step } = restoreUrl();
+  await loadGame(game, step);
+  document.body.dataset.ready = "true";
+}
+
+main().catch((err) => say(`The playground could not start: ${err.message ?? err}`, true));
