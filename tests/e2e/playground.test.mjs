@@ -1,0 +1,145 @@
+// The playground as a user meets it: web/ served on localhost, Debian's Chromium driven by
+// playwright-core. The Q-values on the page are checked against the numbers the native trainer
+// stored in the bundled recording, read here without the page's help.
+import { test, before, after } from "node:test";
+import assert from "node:assert/strict";
+import { createServer } from "node:http";
+import { readFile, mkdir } from "node:fs/promises";
+import { gunzipSync } from "node:zlib";
+import { extname, join, normalize } from "node:path";
+import { fileURLToPath } from "node:url";
+import { chromium } from "playwright-core";
+
+const WEB = fileURLToPath(new URL("../../web/", import.meta.url));
+const OUT = fileURLToPath(new URL("../../target/e2e/", import.meta.url));
+const TYPES = { ".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".wasm": "application/wasm" };
+
+let server, browser, page, base;
+const pageErrors = [];
+
+// The native values: parse the recording's header and its `q` section.
+async function nativeRecording(name) {
+  const payload = gunzipSync(await readFile(join(WEB, "assets", name)));
+  assert.equal(payload.subarray(0, 8).toString(), "QRLREC01");
+  const headerLength = payload.readUInt32LE(8);
+  const header = JSON.parse(payload.subarray(12, 12 + headerLength).toString());
+  let at = 12 + headerLength;
+  const sections = {};
+  for (const s of header.sections) {
+    const item = s.dtype === "u8" ? 1 : 4;
+    const length = s.shape.reduce((a, b) => a * b, item);
+    sections[s.name] = payload.subarray(at, at + length);
+    at += length;
+  }
+  const q = sections.q;
+  const actions = header.action_names.length;
+  return { header, q: (step, a) => q.readFloatLE((step * actions + a) * 4) };
+}
+
+async function shownQ() {
+  return page.$$eval(".q-value", (els) => els.map((e) => Number(e.value)));
+}
+
+async function goTo(step) {
+  await page.$eval("#scrub", (el, s) => { el.value = String(s); el.dispatchEvent(new Event("input")); }, step);
+  await page.waitForFunction((s) => document.body.dataset.step === String(s), step);
+}
+
+before(async () => {
+  server = createServer(async (req, res) => {
+    const requested = normalize(decodeURIComponent(new URL(req.url, "http://x").pathname)).replace(/^\/+/, "");
+    const path = requested === "" || requested === "." ? "index.html" : requested;
+    try {
+      if (path.startsWith("..")) throw new Error("outside web/");
+      const body = await readFile(join(WEB, path));
+      res.writeHead(200, { "content-type": TYPES[extname(path)] ?? "application/octet-stream" });
+      res.end(body);
+    } catch {
+      res.writeHead(404).end();
+    }
+  });
+  await new Promise((resolve) => server.listen(0, "127.0.0.1", resolve));
+  base = `http://127.0.0.1:${server.address().port}/`;
+  browser = await chromium.launch({
+    executablePath: "/usr/bin/chromium",
+    args: ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"],
+  });
+  page = await browser.newPage({ viewport: { width: 1400, height: 1800 } });
+  page.on("pageerror", (err) => pageErrors.push(err.message));
+  await page.goto(base);
+  await page.waitForFunction(() => document.body.dataset.ready === "true", null, { timeout: 60_000 });
+});
+
+after(async () => {
+  await browser?.close();
+  server?.close();
+});
+
+test("the page shows the native model's Q-values on every frame it replays", async () => {
+  const native = await nativeRecording("pong.qrlrec");
+  assert.match(await page.textContent("#status"), /pong: hybrid model/);
+  const steps = native.header.episodes.reduce((n, e) => n + e.steps, 0);
+  for (const step of [0, 1, 2, 3, 50, Math.floor(steps / 2), steps - 1]) {
+    await goTo(step);
+    const shown = await shownQ();
+    assert.equal(shown.length, 3);
+    shown.forEach((v, a) => assert.ok(Math.abs(v - native.q(step, a)) <= 1e-4, `step ${step} action ${a}: page ${v}, native ${native.q(step, a)}`));
+  }
+  const maxDiff = Number(await page.getAttribute("#q-bars", "data-max-diff"));
+  assert.ok(maxDiff <= 1e-4, `unrounded difference ${maxDiff}`);
+  const bloch = await page.$$eval("#bloch figcaption", (els) => els.map((e) => Number(e.dataset.z)));
+  assert.equal(bloch.length, 4);
+  bloch.forEach((z) => assert.ok(Math.abs(z) <= 1));
+});
+
+test("play advances the replay and the URL keeps the view", async () => {
+  await goTo(10);
+  await page.click("#play");
+  await page.waitForFunction(() => Number(document.body.dataset.step) >= 20, null, { timeout: 10_000 });
+  await page.click("#play");
+  const step = Number(await page.evaluate(() => document.body.dataset.step));
+  await page.waitForFunction((s) => location.hash.includes(`step=${s}`), step);
+  const again = await browser.newPage();
+  await again.goto(page.url());
+  await again.waitForFunction(() => document.body.dataset.ready === "true", null, { timeout: 60_000 });
+  assert.equal(await again.evaluate(() => document.body.dataset.step), String(step));
+  await again.close();
+  const timing = await page.textContent("#timing");
+  console.log(`per-frame path in headless Chromium: ${timing}`);
+});
+
+test("fine-tuning in the worker keeps the loss finite and lowers it", async () => {
+  // Reward scale 10, as in the paper's settings 1b-1f: the recorded model's Q-values are then far
+  // from their TD targets, and learning has something to do.
+  await page.fill("#ft-scale", "10");
+  await page.click("#ft-start");
+  await page.waitForFunction(() => Number(document.getElementById("ft-status").dataset.updates ?? 0) >= 120, null, { timeout: 120_000 });
+  await page.click("#ft-stop");
+  const losses = JSON.parse(await page.getAttribute("#ft-status", "data-losses"));
+  assert.ok(losses.every(Number.isFinite), "every loss is a number");
+  const mean = (xs) => xs.reduce((a, b) => a + b, 0) / xs.length;
+  const third = Math.floor(losses.length / 3);
+  assert.ok(mean(losses.slice(-third)) < mean(losses.slice(0, third)), `loss ${mean(losses.slice(0, third))} -> ${mean(losses.slice(-third))}`);
+  await page.waitForFunction(() => !document.getElementById("ft-download").disabled, null, { timeout: 10_000 });
+});
+
+test("a damaged file is refused with a message and changes nothing", async () => {
+  await page.waitForTimeout(1000); // the worker's last checkpoint after a stop
+  await goTo(5);
+  const before = await shownQ();
+  const status = await page.textContent("#status");
+  const checkpoint = await readFile(join(WEB, "assets", "pong.safetensors"));
+  for (const [name, bytes] of [["half.safetensors", checkpoint.subarray(0, checkpoint.length / 2)], ["notes.txt", Buffer.from("hello, not a model")]]) {
+    await page.setInputFiles("#files", { name, mimeType: "application/octet-stream", buffer: bytes });
+    await page.waitForFunction(() => document.getElementById("status").classList.contains("error"));
+    assert.match(await page.textContent("#status"), /Not loaded: .*unchanged/);
+    assert.deepEqual(await shownQ(), before);
+    await page.evaluate((s) => { const el = document.getElementById("status"); el.textContent = s; el.classList.remove("error"); }, status);
+  }
+});
+
+test("the page raised no uncaught errors, and looks right", async () => {
+  await mkdir(OUT, { recursive: true });
+  await page.screenshot({ path: join(OUT, "playground.png"), fullPage: true });
+  assert.deepEqual(pageErrors, []);
+});
