@@ -121,9 +121,11 @@ function show(step) {
 function drawObservation(observation) {
   for (let k = 0; k < 4; k++) {
     const img = new ImageData(84, 84);
+    const data = img.data;
     for (let p = 0; p < 84 * 84; p++) {
       const v = observation[p * 4 + k];
-      img.data.set([v, v, v, 255], p * 4);
+      data[4 * p] = data[4 * p + 1] = data[4 * p + 2] = v;
+      data[4 * p + 3] = 255;
     }
     obsCtx[k].putImageData(img, 0, 0);
   }

@@ -331,12 +331,26 @@ impl Recording {
         memory
     }
 
-    /// Step t's observation `[84, 84, 4]`, rebuilt from the raw frames.
-    pub fn observation(&self, t: usize, pre: &mut FramePreprocessor, out: &mut [u8]) {
-        let mut frames = vec![vec![0u8; FRAME_LEN]; STACK];
-        for (frame, s) in frames.iter_mut().zip(self.stack_steps(t)) {
-            self.step_frame(s, pre, frame);
+    /// Step t's observation `[84, 84, 4]`, rebuilt from the raw frames. The cache keeps each
+    /// step's frame once made, since every frame appears in four neighbouring observations.
+    pub fn observation(&self, t: usize, cache: &mut FrameCache, out: &mut [u8]) {
+        cache.frames.resize(self.steps(), None);
+        let steps = self.stack_steps(t);
+        for &s in &steps {
+            if cache.frames[s].is_none() {
+                let mut frame = vec![0u8; FRAME_LEN];
+                self.step_frame(s, &mut cache.pre, &mut frame);
+                cache.frames[s] = Some(frame);
+            }
         }
-        interleave([&frames[0], &frames[1], &frames[2], &frames[3]], out);
+        let frame = |s: usize| cache.frames[s].as_deref().expect("filled above");
+        interleave([frame(steps[0]), frame(steps[1]), frame(steps[2]), frame(steps[3])], out);
     }
+}
+
+/// The preprocessed frames of a recording's steps, made on first use (see [`Recording::observation`]).
+#[derive(Debug, Clone, Default)]
+pub struct FrameCache {
+    pre: FramePreprocessor,
+    frames: Vec<Option<Vec<u8>>>,
 }

@@ -137,10 +137,10 @@ fn a_recording_replays_the_observations_and_q_values_of_the_game() {
     assert_eq!((recording.game.as_str(), recording.episodes.len()), ("breakout", 2));
     assert_eq!(recording.frame_count() > 4 * recording.steps(), true, "every emulator frame, FIRE steps too");
     let (mut net, _) = qrl_core::checkpoint::load(&std::fs::read(&checkpoint).unwrap()).unwrap();
-    let mut pre = qrl_core::preprocess::FramePreprocessor::default();
+    let mut cache = qrl_core::recording::FrameCache::default();
     let mut obs = vec![0u8; qrl_core::model::OBS_LEN];
     for t in 0..recording.steps() {
-        recording.observation(t, &mut pre, &mut obs);
+        recording.observation(t, &mut cache, &mut obs);
         let q = net.forward(&obs, 1).unwrap();
         assert_eq!(q, &recording.q[t * 3..(t + 1) * 3], "step {t}: the rebuilt observation is not the one the agent saw");
     }

@@ -7,8 +7,8 @@
 use qrl_core::dqn::{Batch, Learner, ReplayMemory, UpdateConfig};
 use qrl_core::model::{QNetwork, OBS_LEN};
 use qrl_core::optim::{AdamConfig, LearningRates};
-use qrl_core::preprocess::{rgb, FramePreprocessor, SCREEN_LEN};
-use qrl_core::recording::Recording;
+use qrl_core::preprocess::{rgb, SCREEN_LEN};
+use qrl_core::recording::{FrameCache, Recording};
 use qrl_core::rng::Rng;
 use qrl_core::{checkpoint, circuit};
 use serde::{Deserialize, Serialize};
@@ -161,7 +161,7 @@ impl Model {
         let mut sum: Vec<f64> = Vec::new();
         let mut observation = vec![0u8; OBS_LEN];
         for t in from..to {
-            replay.rec.observation(t, &mut replay.pre, &mut observation);
+            replay.rec.observation(t, &mut replay.cache, &mut observation);
             self.net.forward(&observation, 1)?;
             let features = self.net.features();
             sum.resize(features.len(), 0.0);
@@ -206,7 +206,7 @@ struct Analysis {
 #[wasm_bindgen]
 pub struct Replay {
     rec: Recording,
-    pre: FramePreprocessor,
+    cache: FrameCache,
 }
 
 #[derive(Serialize)]
@@ -226,7 +226,7 @@ impl Replay {
     /// Parses a recording's payload (the page has already gunzipped the file).
     #[wasm_bindgen(js_name = fromBytes)]
     pub fn from_bytes(payload: &[u8]) -> Result<Replay, JsError> {
-        Ok(Replay { rec: Recording::parse(payload)?, pre: FramePreprocessor::default() })
+        Ok(Replay { rec: Recording::parse(payload)?, cache: FrameCache::default() })
     }
 
     #[wasm_bindgen(getter)]
@@ -290,7 +290,7 @@ impl Replay {
     pub fn observation(&mut self, step: usize) -> Result<Vec<u8>, JsError> {
         self.check_step(step)?;
         let mut out = vec![0u8; OBS_LEN];
-        self.rec.observation(step, &mut self.pre, &mut out);
+        self.rec.observation(step, &mut self.cache, &mut out);
         Ok(out)
     }
 
