@@ -167,6 +167,21 @@ impl Circuit {
         check_values("inputs", inputs, batch * self.num_inputs())
     }
 
+    fn check_backward(
+        &self,
+        theta: &[f64],
+        inputs: &[f64],
+        batch: usize,
+        grad_out: &[f64],
+        grad_theta: &[f64],
+        grad_inputs: &[f64],
+    ) -> Result<(), CircuitError> {
+        self.check(theta, inputs, batch)?;
+        check_values("grad_out", grad_out, batch * self.qubits)?;
+        check_len("grad_theta", grad_theta.len(), self.num_theta())?;
+        check_len("grad_inputs", grad_inputs.len(), batch * self.num_inputs())
+    }
+
     /// <Z_i> for every sample: `inputs` is `batch` rows of nL angles, `out` gets `batch` rows of n.
     pub fn forward(
         &self,
@@ -185,7 +200,8 @@ impl Circuit {
 
     /// The vector-Jacobian product: given `grad_out` = dLoss/d<Z_i> (`batch` rows of n), writes
     /// dLoss/d theta (summed over the batch) into `grad_theta` and dLoss/d x into `grad_inputs`
-    /// (`batch` rows of nL). Recomputes the forward pass itself.
+    /// (`batch` rows of nL). Starts from the final states the workspace keeps when the last
+    /// forward pass had these arguments, and simulates them again otherwise.
     #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,
@@ -197,10 +213,7 @@ impl Circuit {
         grad_theta: &mut [f64],
         grad_inputs: &mut [f64],
     ) -> Result<(), CircuitError> {
-        self.check(theta, inputs, batch)?;
-        check_values("grad_out", grad_out, batch * self.qubits)?;
-        check_len("grad_theta", grad_theta.len(), self.num_theta())?;
-        check_len("grad_inputs", grad_inputs.len(), batch * self.num_inputs())?;
+        self.check_backward(theta, inputs, batch, grad_out, grad_theta, grad_inputs)?;
         self.ensure_forward(ws, theta, inputs, batch);
         self.apply_observable(ws, batch, grad_out);
         grad_theta.fill(0.0);
@@ -238,10 +251,7 @@ impl Circuit {
         grad_theta: &mut [f64],
         grad_inputs: &mut [f64],
     ) -> Result<(), CircuitError> {
-        self.check(theta, inputs, batch)?;
-        check_values("grad_out", grad_out, batch * self.qubits)?;
-        check_len("grad_theta", grad_theta.len(), self.num_theta())?;
-        check_len("grad_inputs", grad_inputs.len(), batch * self.num_inputs())?;
+        self.check_backward(theta, inputs, batch, grad_out, grad_theta, grad_inputs)?;
         let n = self.qubits;
         let mut plus = vec![0.0; batch * n];
         let mut minus = vec![0.0; batch * n];
