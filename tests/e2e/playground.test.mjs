@@ -92,6 +92,17 @@ test("the page shows the native model's Q-values on every frame it replays", asy
   bloch.forEach((z) => assert.ok(Math.abs(z) <= 1));
 });
 
+test("the other game loads with its own model and recording", async () => {
+  const native = await nativeRecording("breakout.qrlrec");
+  await page.selectOption("#game", "breakout");
+  await page.waitForFunction(() => document.getElementById("status").textContent.startsWith("breakout"));
+  await goTo(7);
+  const shown = await shownQ();
+  shown.forEach((v, a) => assert.ok(Math.abs(v - native.q(7, a)) <= 1e-4, `breakout step 7 action ${a}`));
+  await page.selectOption("#game", "pong");
+  await page.waitForFunction(() => document.getElementById("status").textContent.startsWith("pong"));
+});
+
 test("play advances the replay and the URL keeps the view", async () => {
   await goTo(10);
   await page.click("#play");
