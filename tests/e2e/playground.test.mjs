@@ -134,6 +134,14 @@ test("fine-tuning in the worker keeps the loss finite and lowers it", async () =
   await page.waitForFunction(() => !document.getElementById("ft-download").disabled, null, { timeout: 10_000 });
 });
 
+test("the Q-value surfaces draw one map per action", async () => {
+  await page.click("#panel-surface > summary");
+  await page.click("#surface-go");
+  await page.waitForFunction(() => document.querySelectorAll("#surfaces canvas").length === 3, null, { timeout: 60_000 });
+  assert.equal(await page.textContent("#surface-status"), "");
+  assert.match(await page.textContent("#surfaces"), /colour from -?\d/);
+});
+
 test("a damaged file is refused with a message and changes nothing", async () => {
   await page.waitForTimeout(1000); // the worker's last checkpoint after a stop
   await goTo(5);
