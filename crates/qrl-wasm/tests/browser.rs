@@ -2,7 +2,7 @@
 //! that the native tests check, through the bindings JavaScript calls.
 #![cfg(target_arch = "wasm32")]
 
-use qrl_wasm::{Circuit, Model};
+use qrl_wasm::{Circuit, FineTuner, Model, Replay};
 use serde::Deserialize;
 use wasm_bindgen_test::*;
 
@@ -103,4 +103,90 @@ fn damaged_checkpoints_are_exceptions_not_panics() {
     assert!(Model::from_checkpoint(b"not a checkpoint").is_err());
     let mut model = Model::from_checkpoint(PARITY_CHECKPOINT).unwrap();
     assert!(model.forward(&[0u8; 10]).is_err());
+}
+
+const BREAKOUT_CHECKPOINT: &[u8] = include_bytes!("../../../web/assets/breakout.safetensors");
+const BREAKOUT_RECORDING: &[u8] = include_bytes!("../../../web/assets/breakout.qrlrec");
+
+fn breakout() -> (Model, Replay) {
+    use std::io::Read;
+    let mut payload = Vec::new();
+    flate2::read::GzDecoder::new(BREAKOUT_RECORDING).read_to_end(&mut payload).unwrap();
+    (Model::from_checkpoint(BREAKOUT_CHECKPOINT).unwrap(), Replay::from_bytes(&payload).unwrap())
+}
+
+#[derive(Deserialize)]
+struct Analysis {
+    q: Vec<f64>,
+    greedy: usize,
+    latent: Vec<f64>,
+    expectations: Vec<f64>,
+    bloch: Vec<[f64; 3]>,
+}
+
+#[derive(Deserialize)]
+struct Recorded {
+    q: Vec<f64>,
+    action: usize,
+    screen: usize,
+}
+
+#[wasm_bindgen_test]
+fn a_recording_replays_with_the_native_q_values_on_every_step() {
+    let (mut model, mut replay) = breakout();
+    model.check_compatible(&replay).unwrap();
+    assert!(replay.steps() > 50 && replay.frame_count() > 4 * replay.steps());
+    for step in 0..replay.steps() {
+        let observation = replay.observation(step).unwrap();
+        assert_eq!(observation.len(), 84 * 84 * 4);
+        let a: Analysis = serde_wasm_bindgen::from_value(model.analyze(&observation).unwrap()).unwrap();
+        let r: Recorded = serde_wasm_bindgen::from_value(replay.recorded(step).unwrap()).unwrap();
+        assert!(max_abs_diff(&a.q, &r.q) <= 1e-4, "step {step}: {:?} vs native {:?}", a.q, r.q);
+        assert!(a.greedy < 3 && r.action < 3);
+        assert_eq!((a.latent.len(), a.expectations.len(), a.bloch.len()), (16, 4, 4));
+        for (b, z) in a.bloch.iter().zip(&a.expectations) {
+            assert!((b[2] - z).abs() < 1e-6 && b.iter().map(|v| v * v).sum::<f64>() <= 1.0 + 1e-9);
+        }
+        assert_eq!(replay.screen_rgba(r.screen).unwrap().len(), 210 * 160 * 4);
+    }
+    assert!(replay.observation(replay.steps()).is_err());
+    assert!(replay.recorded(replay.steps()).is_err());
+    assert!(replay.screen_rgba(replay.frame_count()).is_err());
+}
+
+#[wasm_bindgen_test]
+fn a_recording_of_another_game_and_damaged_recordings_are_refused() {
+    let (_, replay) = breakout();
+    let pong = Model::from_checkpoint(PARITY_CHECKPOINT).unwrap();
+    let err = pong.check_compatible(&replay).err().map(|e| format!("{:?}", wasm_bindgen::JsValue::from(e)));
+    assert!(err.is_some_and(|e| e.contains("the recording is of breakout, the model plays pong")));
+    assert!(Replay::from_bytes(b"QRLREC01\x05\x00").is_err());
+    assert!(Replay::from_bytes(PARITY_CHECKPOINT).is_err());
+}
+
+#[wasm_bindgen_test]
+fn fine_tuning_in_wasm_runs_the_trainers_update_and_saves_a_loadable_checkpoint() {
+    let (model, replay) = breakout();
+    let settings = serde_json::json!({
+        "rates": {"conv1": 0.0, "conv2": 0.0, "conv3": 0.0, "pre": 0.0, "pqc": 0.01, "hidden": 0.0, "post": 0.01},
+        "reward_scale": 10.0, "batch_size": 8,
+    });
+    // As the page passes them: a plain object.
+    let js = |v: &serde_json::Value| serde::Serialize::serialize(v, &serde_wasm_bindgen::Serializer::json_compatible()).unwrap();
+    let mut tuner = FineTuner::new(&model, &replay, js(&settings)).unwrap();
+    #[derive(Deserialize)]
+    struct Progress {
+        updates: u64,
+        loss: f64,
+    }
+    let first: Progress = serde_wasm_bindgen::from_value(tuner.step(3).unwrap()).unwrap();
+    let later: Progress = serde_wasm_bindgen::from_value(tuner.step(3).unwrap()).unwrap();
+    assert_eq!((first.updates, later.updates), (3, 6));
+    assert!(first.loss.is_finite() && later.loss.is_finite());
+    let mut tuned = Model::from_checkpoint(&tuner.checkpoint()).unwrap();
+    let mut original = Model::from_checkpoint(BREAKOUT_CHECKPOINT).unwrap();
+    let observation = vec![7u8; 84 * 84 * 4];
+    assert_ne!(tuned.forward(&observation).unwrap(), original.forward(&observation).unwrap(), "fine-tuning changed the model");
+    let bad = serde_json::json!({"rates": {"conv1": -1.0}, "reward_scale": 1.0, "batch_size": 8});
+    assert!(FineTuner::new(&model, &replay, js(&bad)).is_err());
 }
