@@ -21,6 +21,7 @@ const state = {
   model: null, // the model the panels show (replaced by fine-tuned snapshots)
   modelBytes: null, // its checkpoint bytes
   replay: null,
+  replayInfo: null,
   recordingBytes: null, // the recording's payload, for the worker
   recordedQ: null,
   step: 0,
@@ -62,7 +63,8 @@ function install(modelBytes, recordingPayload) {
   stopFinetune();
   state.model?.free();
   state.replay?.free();
-  Object.assign(state, { model, modelBytes, replay, recordingBytes: recordingPayload, recordedQ: replay.recordedQ(), episodeMean: null });
+  // replay.info is built in wasm on every read: keep it.
+  Object.assign(state, { model, modelBytes, replay, replayInfo: replay.info, recordingBytes: recordingPayload, recordedQ: replay.recordedQ(), episodeMean: null });
   state.game = model.info.game;
   $("game").value = state.game in GAMES ? state.game : "pong";
   $("scrub").max = String(replay.steps - 1);
@@ -83,7 +85,7 @@ async function loadGame(game, step = 0) {
 
 function describe() {
   const info = state.model.info;
-  const r = state.replay.info;
+  const r = state.replayInfo;
   const episodes = r.episodes.map((e) => e.return).join(", ");
   say(`${info.game}: ${info.model.kind} model (n=${info.model.qubits}, L=${info.model.layers}, ${state.model.parameterCount.toLocaleString()} parameters) trained ${info.step.toLocaleString()} steps; recording of ${state.replay.steps} steps, episode returns ${episodes}.`);
 }
@@ -92,6 +94,7 @@ function describe() {
 
 const screenCtx = $("screen").getContext("2d");
 const obsCtx = [...document.querySelectorAll("canvas.obs")].map((c) => c.getContext("2d"));
+const obsImages = obsCtx.map(() => new ImageData(84, 84));
 
 function show(step) {
   const t0 = performance.now();
@@ -120,7 +123,7 @@ function show(step) {
 
 function drawObservation(observation) {
   for (let k = 0; k < 4; k++) {
-    const img = new ImageData(84, 84);
+    const img = obsImages[k];
     const data = img.data;
     for (let p = 0; p < 84 * 84; p++) {
       const v = observation[p * 4 + k];
@@ -132,34 +135,37 @@ function drawObservation(observation) {
 }
 
 function drawQ(analysis, recorded) {
-  const names = state.replay.info.action_names;
+  const names = state.replayInfo.action_names;
   const container = $("q-bars");
   const q = analysis.q;
-  const scale = Math.max(...q.map(Math.abs), ...recorded.q.map(Math.abs), 1e-6);
-  container.replaceChildren(
-    ...q.map((value, a) => {
+  if (container.children.length !== q.length) {
+    container.replaceChildren(...q.map((_, a) => {
       const row = document.createElement("div");
       row.className = "qrow";
       const label = document.createElement("span");
-      label.textContent = names[a];
       const bar = document.createElement("div");
       bar.className = "bar";
       const fill = document.createElement("span");
       fill.style.background = ACTION_COLOURS[a % ACTION_COLOURS.length];
-      fill.style.left = `${50 + Math.min(0, value / scale) * 50}%`;
-      fill.style.width = `${(Math.abs(value) / scale) * 50}%`;
       bar.append(fill);
       const number = document.createElement("output");
       number.className = "q-value";
       number.dataset.action = String(a);
-      number.value = value.toFixed(5);
       const tags = document.createElement("span");
       tags.className = "tags";
-      tags.textContent = [a === analysis.greedy ? "greedy" : "", a === recorded.action ? "taken" : ""].filter(Boolean).join(" · ");
       row.append(label, bar, number, tags);
       return row;
-    }),
-  );
+    }));
+  }
+  const scale = Math.max(...q.map(Math.abs), ...recorded.q.map(Math.abs), 1e-6);
+  q.forEach((value, a) => {
+    const [label, bar, number, tags] = container.children[a].children;
+    label.textContent = names[a];
+    bar.firstChild.style.left = `${50 + Math.min(0, value / scale) * 50}%`;
+    bar.firstChild.style.width = `${(Math.abs(value) / scale) * 50}%`;
+    number.value = value.toFixed(5);
+    tags.textContent = [a === analysis.greedy ? "greedy" : "", a === recorded.action ? "taken" : ""].filter(Boolean).join(" · ");
+  });
   const diff = Math.max(...q.map((v, a) => Math.abs(v - recorded.q[a])));
   container.dataset.maxDiff = String(diff);
   $("q-parity").textContent = state.finetune.updates > 0
@@ -236,12 +242,12 @@ function drawLatent(latent) {
 
 // ---- the episode timeline ----------------------------------------------------------------------
 
-let timelineImage = null;
 function drawTimeline() {
   const canvas = $("timeline");
   const ctx = canvas.getContext("2d");
-  const q = state.recordedQ, actions = state.replay.info.action_names.length, steps = state.replay.steps;
-  const lo = Math.min(...q), hi = Math.max(...q);
+  const q = state.recordedQ, actions = state.replayInfo.action_names.length, steps = state.replay.steps;
+  let lo = Infinity, hi = -Infinity; // no spread: a long recording has more values than a call takes
+  for (const v of q) { lo = Math.min(lo, v); hi = Math.max(hi, v); }
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   for (let a = 0; a < actions; a++) {
     ctx.strokeStyle = ACTION_COLOURS[a % ACTION_COLOURS.length];
@@ -255,15 +261,12 @@ function drawTimeline() {
   }
   ctx.fillStyle = "#5c6475"; ctx.font = "10px sans-serif";
   ctx.fillText(hi.toFixed(3), 2, 10); ctx.fillText(lo.toFixed(3), 2, canvas.height - 2);
-  timelineImage = ctx.getImageData(0, 0, canvas.width, canvas.height);
 }
 
+// The current step is a thin element over the canvas, so moving it redraws nothing.
 function drawTimelineMarker() {
-  const canvas = $("timeline");
-  const ctx = canvas.getContext("2d");
-  if (timelineImage) ctx.putImageData(timelineImage, 0, 0);
-  const x = (state.step / Math.max(1, state.replay.steps - 1)) * canvas.width;
-  ctx.strokeStyle = "#1d2330"; ctx.beginPath(); ctx.moveTo(x, 0); ctx.lineTo(x, canvas.height); ctx.stroke();
+  const fraction = state.step / Math.max(1, state.replay.steps - 1);
+  $("timeline-marker").style.left = `${fraction * 100}%`;
 }
 
 $("timeline").addEventListener("click", (e) => {
@@ -320,7 +323,7 @@ document.addEventListener("keydown", (e) => {
 // ---- Q-value surfaces --------------------------------------------------------------------------
 
 function currentEpisode() {
-  const episodes = state.replay.info.episodes;
+  const episodes = state.replayInfo.episodes;
   return episodes.find((e) => state.step >= e.first_step && state.step < e.first_step + e.steps) ?? episodes[0];
 }
 
@@ -344,10 +347,10 @@ $("surface-go").addEventListener("click", async () => {
 });
 
 function drawSurfaces(values, resolution, range, i, j) {
-  const actions = state.replay.info.action_names.length;
+  const actions = state.replayInfo.action_names.length;
   const lo = Math.min(...values), hi = Math.max(...values);
   const container = $("surfaces");
-  container.replaceChildren(...state.replay.info.action_names.map((name, a) => {
+  container.replaceChildren(...state.replayInfo.action_names.map((name, a) => {
     const figure = document.createElement("figure");
     const canvas = Object.assign(document.createElement("canvas"), { width: resolution, height: resolution, className: "pixelated surface" });
     const ctx = canvas.getContext("2d");
