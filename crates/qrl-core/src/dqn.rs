@@ -219,6 +219,7 @@ impl ReplayMemory {
 
     /// Reads what [`ReplayMemory::write_to`] wrote, checking every size.
     pub fn read_from(input: &mut impl std::io::Read) -> Result<Self, ReplayError> {
+        use std::io::Read;
         let corrupt = |what: &str| ReplayError::Corrupt(what.to_string());
         let mut magic = [0u8; 8];
         input.read_exact(&mut magic).map_err(|_| corrupt("too short"))?;
@@ -235,18 +236,28 @@ impl ReplayMemory {
         if capacity == 0 || frame_len == 0 || next >= capacity || len > capacity || (capacity as u64).saturating_mul(frame_len as u64) > 1 << 34 {
             return Err(corrupt("impossible sizes"));
         }
-        let mut memory = Self::new(capacity, frame_len);
-        let mut rewards = vec![0u8; capacity * 4];
-        let mut flags = vec![0u8; capacity];
-        for buffer in [&mut memory.frames, &mut memory.actions, &mut rewards, &mut flags] {
-            input.read_exact(buffer).map_err(|_| corrupt("truncated data"))?;
-        }
-        memory.rewards = rewards.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-        memory.dones = flags.iter().map(|f| f & 1 != 0).collect();
-        memory.starts = flags.iter().map(|f| f & 2 != 0).collect();
-        memory.next = next;
-        memory.len = len;
-        Ok(memory)
+        // Read before allocating: a header that promises more than the input holds fails at its
+        // end instead of reserving the memory it claims.
+        let mut read = |len: usize, what: &str| -> Result<Vec<u8>, ReplayError> {
+            let mut buffer = Vec::new();
+            std::io::Read::take(&mut *input, len as u64).read_to_end(&mut buffer).map_err(|_| corrupt(what))?;
+            if buffer.len() == len { Ok(buffer) } else { Err(corrupt(&format!("truncated {what}"))) }
+        };
+        let frames = read(capacity * frame_len, "frames")?;
+        let actions = read(capacity, "actions")?;
+        let rewards = read(capacity * 4, "rewards")?;
+        let flags = read(capacity, "flags")?;
+        Ok(Self {
+            capacity,
+            frame_len,
+            frames,
+            actions,
+            rewards: rewards.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+            dones: flags.iter().map(|f| f & 1 != 0).collect(),
+            starts: flags.iter().map(|f| f & 2 != 0).collect(),
+            next,
+            len,
+        })
     }
 
     /// A minibatch drawn uniformly from the stored transitions, written into `batch` (reused).

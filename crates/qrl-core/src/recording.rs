@@ -214,6 +214,16 @@ impl Recording {
         r.action_names = header.action_names.clone();
         r.episodes = header.episodes.clone();
         r.preprocessing = header.preprocessing.clone();
+        // Check the total size before copying anything, so that a cut file fails at once.
+        let mut total = 12 + header_len;
+        for section in &header.sections {
+            let item = if section.dtype == "u8" { 1 } else { 4 };
+            let len = section.shape.iter().try_fold(item, |acc: usize, &d| acc.checked_mul(d));
+            total = len.and_then(|len| total.checked_add(len)).ok_or_else(|| RecordingError::Damaged(format!("section {} is impossibly large", section.name)))?;
+        }
+        if bytes.len() < total {
+            return Err(RecordingError::Truncated);
+        }
         let mut at = 12 + header_len;
         let mut take = |section: &Section, item: usize| -> Result<Vec<u8>, RecordingError> {
             let len = section.shape.iter().try_fold(item, |acc, &d| acc.checked_mul(d)).ok_or_else(|| RecordingError::Damaged(format!("section {} is impossibly large", section.name)))?;

@@ -69,10 +69,9 @@ fn tensors_are_named_and_shaped_like_the_authors_keras_model() {
 }
 
 #[test]
-fn truncated_files_are_unreadable_not_panics() {
+fn a_checkpoint_cut_at_every_byte_is_unreadable_not_a_panic() {
     let (_, bytes) = hybrid_checkpoint();
-    let offsets = (0..300).chain((300..bytes.len()).step_by(4099)).chain([bytes.len() - 1]);
-    for cut in offsets {
+    for cut in 0..bytes.len() {
         let err = load(&bytes[..cut]).unwrap_err();
         assert!(matches!(err, CheckpointError::Unreadable(_)), "cut at {cut}: {err}");
     }

@@ -4,15 +4,7 @@
 //!
 //! Every failure ends with one line on stderr that names the problem, and exit code 2.
 
-mod bench;
-mod circuit_cmd;
-mod config;
-mod eval;
-mod logs;
-mod persist;
-mod plot;
-mod record;
-mod run;
+use qrl_train::{bench, circuit_cmd, config, eval, persist, plot, record, run};
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};

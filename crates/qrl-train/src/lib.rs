@@ -1,0 +1,13 @@
+//! `qrl-train`: the native side of the project, behind the `train` command: the training run, its
+//! config and files, evaluation, recordings, plots and benchmarks. A library too, so that the
+//! fuzz targets and tests can reach the config and file formats.
+
+pub mod bench;
+pub mod circuit_cmd;
+pub mod config;
+pub mod eval;
+pub mod logs;
+pub mod persist;
+pub mod plot;
+pub mod record;
+pub mod run;
