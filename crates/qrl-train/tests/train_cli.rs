@@ -150,3 +150,49 @@ fn a_recording_replays_the_observations_and_q_values_of_the_game() {
         assert!(Recording::parse(&payload[..cut]).is_err(), "cut at {cut}");
     }
 }
+
+#[test]
+fn killing_the_trainer_at_random_moments_loses_and_corrupts_nothing() {
+    use std::time::Duration;
+    let root = tempfile::tempdir().unwrap();
+    let (whole, killed) = (root.path().join("whole"), root.path().join("killed"));
+    // SMALL, checkpointing every 150 steps.
+    let config = |dir: &Path| -> Vec<String> {
+        let mut args: Vec<String> = SMALL.iter().map(|s| s.to_string()).collect();
+        let at = args.iter().position(|a| a == "--checkpoint-every").unwrap();
+        args[at + 1] = "150".into();
+        args.extend(["--seed", "11", "--steps", "1500", "--out", dir.to_str().unwrap()].map(String::from));
+        args
+    };
+    ok(train(&config(&whole).iter().map(String::as_str).collect::<Vec<_>>()));
+    let mut rng = qrl_core::rng::Rng::seed(99);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_train")).args(config(&killed)).spawn().unwrap();
+    let mut kills = 0;
+    loop {
+        std::thread::sleep(Duration::from_millis(300 + rng.below(1500) as u64));
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+        kills += 1;
+        // Whatever the moment, the latest checkpoint loads and is whole.
+        if let Ok(bytes) = std::fs::read(killed.join("checkpoints/latest/model.safetensors")) {
+            qrl_core::checkpoint::load(&bytes).expect("checkpoints/latest always loads");
+        }
+        let resume = ["--resume", killed.to_str().unwrap(), "--quiet"];
+        child = Command::new(env!("CARGO_BIN_EXE_train")).args(resume).spawn().unwrap();
+    }
+    assert!(child.wait().unwrap().success());
+    assert!(kills >= 2, "the run should have been killed a few times, was {kills}");
+    let rows = episodes(&killed);
+    let numbers: Vec<u64> = rows.iter().map(|r| r[0].parse().unwrap()).collect();
+    assert_eq!(numbers, (1..=numbers.len() as u64).collect::<Vec<_>>(), "no episode missing or twice");
+    assert_eq!(rows, episodes(&whole), "the killed and resumed run is the uninterrupted one");
+    for entry in std::fs::read_dir(killed.join("checkpoints")).unwrap().flatten() {
+        if entry.file_name().to_string_lossy().starts_with("step-") {
+            let bytes = std::fs::read(entry.path().join("model.safetensors")).unwrap();
+            qrl_core::checkpoint::load(&bytes).unwrap();
+        }
+    }
+}
