@@ -52,9 +52,9 @@ pub struct Section {
     pub shape: Vec<usize>,
 }
 
+/// What a recording is of: the header's fields besides its section table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RecordingHeader {
-    pub version: u32,
+pub struct RecordingInfo {
     pub game: String,
     pub model: ModelConfig,
     pub checkpoint_step: u64,
@@ -63,7 +63,14 @@ pub struct RecordingHeader {
     pub seed: u64,
     pub action_names: Vec<String>,
     pub episodes: Vec<EpisodeSummary>,
-    pub sections: Vec<Section>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct RecordingHeader {
+    version: u32,
+    #[serde(flatten)]
+    info: RecordingInfo,
+    sections: Vec<Section>,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -81,14 +88,7 @@ pub enum RecordingError {
 /// A recording in memory.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Recording {
-    pub game: String,
-    pub model: ModelConfig,
-    pub checkpoint_step: u64,
-    pub preprocessing: Preprocessing,
-    pub epsilon: f64,
-    pub seed: u64,
-    pub action_names: Vec<String>,
-    pub episodes: Vec<EpisodeSummary>,
+    pub info: RecordingInfo,
     pub frames: Vec<u8>,
     pub obs_frame: Vec<u32>,
     pub pooled: Vec<bool>,
@@ -111,7 +111,7 @@ fn f32s(v: &[f32]) -> Vec<u8> {
 impl Recording {
     /// An empty recording for a model and game.
     pub fn new(game: &str, model: ModelConfig, checkpoint_step: u64, epsilon: f64, seed: u64, action_names: &[&str]) -> Self {
-        Self {
+        Self::empty(RecordingInfo {
             game: game.into(),
             model,
             checkpoint_step,
@@ -120,6 +120,12 @@ impl Recording {
             seed,
             action_names: action_names.iter().map(|s| s.to_string()).collect(),
             episodes: Vec::new(),
+        })
+    }
+
+    fn empty(info: RecordingInfo) -> Self {
+        Self {
+            info,
             frames: Vec::new(),
             obs_frame: Vec::new(),
             pooled: Vec::new(),
@@ -140,7 +146,7 @@ impl Recording {
         self.frames.len() / SCREEN_LEN
     }
     pub fn actions(&self) -> usize {
-        self.action_names.len()
+        self.info.action_names.len()
     }
     /// The palette-index screen of frame `index`.
     pub fn screen(&self, index: usize) -> &[u8] {
@@ -169,14 +175,7 @@ impl Recording {
         let sections = self.sections();
         let header = RecordingHeader {
             version: RECORDING_VERSION,
-            game: self.game.clone(),
-            model: self.model.clone(),
-            checkpoint_step: self.checkpoint_step,
-            preprocessing: self.preprocessing.clone(),
-            epsilon: self.epsilon,
-            seed: self.seed,
-            action_names: self.action_names.clone(),
-            episodes: self.episodes.clone(),
+            info: self.info.clone(),
             sections: sections.iter().map(|(s, _)| s.clone()).collect(),
         };
         let json = serde_json::to_vec(&header).expect("header serialises");
@@ -209,11 +208,8 @@ impl Recording {
             return Err(RecordingError::FutureVersion(version as u32));
         }
         let header: RecordingHeader = serde_json::from_slice(json).map_err(|e| RecordingError::Damaged(format!("header: {e}")))?;
-        header.model.validate().map_err(|e| RecordingError::Damaged(e.to_string()))?;
-        let mut r = Recording::new(&header.game, header.model.clone(), header.checkpoint_step, header.epsilon, header.seed, &[]);
-        r.action_names = header.action_names.clone();
-        r.episodes = header.episodes.clone();
-        r.preprocessing = header.preprocessing.clone();
+        header.info.model.validate().map_err(|e| RecordingError::Damaged(e.to_string()))?;
+        let mut r = Recording::empty(header.info.clone());
         // Check the total size before copying anything, so that a cut file fails at once.
         let mut total = 12 + header_len;
         for section in &header.sections {
@@ -273,8 +269,8 @@ impl Recording {
         if lens.iter().any(|&l| l != s) || self.q.len() != s * self.actions() || self.frames.len() % SCREEN_LEN != 0 {
             return damaged("its sections disagree on the number of steps".into());
         }
-        if self.actions() != self.model.actions {
-            return damaged(format!("{} action names for a model of {} actions", self.actions(), self.model.actions));
+        if self.actions() != self.info.model.actions {
+            return damaged(format!("{} action names for a model of {} actions", self.actions(), self.info.model.actions));
         }
         let frames = self.frame_count();
         for t in 0..s {
@@ -320,7 +316,7 @@ impl Recording {
     /// stores the step's own frame in its place.
     pub fn replay_memory(&self) -> crate::dqn::ReplayMemory {
         let mut pre = FramePreprocessor::default();
-        let mut memory = crate::dqn::ReplayMemory::new(self.steps() + self.episodes.len().max(1) + 1, FRAME_LEN);
+        let mut memory = crate::dqn::ReplayMemory::new(self.steps() + self.info.episodes.len().max(1) + 1, FRAME_LEN);
         let mut frame = vec![0u8; FRAME_LEN];
         let mut next = vec![0u8; FRAME_LEN];
         for t in 0..self.steps() {

@@ -12,7 +12,7 @@ fn seed(name: &str) -> Vec<u8> {
 fn the_seed_recording_parses_and_round_trips() {
     let bytes = seed("breakout-2-steps.bin");
     let recording = Recording::parse(&bytes).unwrap();
-    assert_eq!((recording.game.as_str(), recording.steps(), recording.actions()), ("breakout", 2, 3));
+    assert_eq!((recording.info.game.as_str(), recording.steps(), recording.actions()), ("breakout", 2, 3));
     assert_eq!(Recording::parse(&recording.to_bytes()).unwrap(), recording);
     let mut obs = vec![0u8; 84 * 84 * 4];
     recording.observation(1, &mut FrameCache::default(), &mut obs);

@@ -72,7 +72,7 @@ pub fn run(args: RecordArgs) -> Result<()> {
             bar.inc(1);
             let full = recording.steps() >= args.max_steps;
             if step.done || full {
-                recording.episodes.push(EpisodeSummary { first_step, steps: recording.steps() - first_step, total });
+                recording.info.episodes.push(EpisodeSummary { first_step, steps: recording.steps() - first_step, total });
                 bar.set_message(format!("episode {} return {total}", episode + 1));
                 if full {
                     break 'episodes;
@@ -88,13 +88,13 @@ pub fn run(args: RecordArgs) -> Result<()> {
     gz.write_all(&payload)?;
     let bytes = gz.finish()?;
     crate::persist::write_atomic(&args.out, &bytes)?;
-    let returns: Vec<String> = recording.episodes.iter().map(|e| e.total.to_string()).collect();
+    let returns: Vec<String> = recording.info.episodes.iter().map(|e| e.total.to_string()).collect();
     println!(
         "wrote {}: {} steps, {} frames, {} episodes (returns {}), {:.1} MB",
         args.out.display(),
         recording.steps(),
         recording.frame_count(),
-        recording.episodes.len(),
+        recording.info.episodes.len(),
         returns.join(", "),
         bytes.len() as f64 / 1e6
     );

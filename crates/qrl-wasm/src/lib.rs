@@ -142,8 +142,8 @@ impl Model {
     /// Throws unless `replay` was recorded on this model's game with as many actions.
     #[wasm_bindgen(js_name = checkCompatible)]
     pub fn check_compatible(&self, replay: &Replay) -> Result<(), JsError> {
-        if replay.rec.game != self.info.game {
-            return Err(JsError::new(&format!("the recording is of {}, the model plays {}", replay.rec.game, self.info.game)));
+        if replay.rec.info.game != self.info.game {
+            return Err(JsError::new(&format!("the recording is of {}, the model plays {}", replay.rec.info.game, self.info.game)));
         }
         if replay.rec.actions() != self.info.model.actions {
             return Err(JsError::new("the recording and the model have different action sets"));
@@ -239,29 +239,10 @@ impl Replay {
         self.rec.frame_count()
     }
 
-    /// `{game, model, checkpoint_step, epsilon, seed, action_names, episodes}`.
+    /// `{game, model, checkpoint_step, preprocessing, epsilon, seed, action_names, episodes}`.
     #[wasm_bindgen(getter)]
     pub fn info(&self) -> Result<JsValue, JsError> {
-        #[derive(Serialize)]
-        struct Info<'a> {
-            game: &'a str,
-            model: &'a qrl_core::model::ModelConfig,
-            checkpoint_step: u64,
-            epsilon: f64,
-            seed: u64,
-            action_names: &'a [String],
-            episodes: &'a [qrl_core::recording::EpisodeSummary],
-        }
-        let r = &self.rec;
-        to_js(&Info {
-            game: &r.game,
-            model: &r.model,
-            checkpoint_step: r.checkpoint_step,
-            epsilon: r.epsilon,
-            seed: r.seed,
-            action_names: &r.action_names,
-            episodes: &r.episodes,
-        })
+        to_js(&self.rec.info)
     }
 
     fn check_step(&self, step: usize) -> Result<(), JsError> {
