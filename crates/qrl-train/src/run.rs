@@ -196,8 +196,11 @@ impl Run {
         let schedule = config.epsilon();
         let bar = if progress { ProgressBar::new(config.total_steps) } else { ProgressBar::hidden() };
         bar.set_style(
-            ProgressStyle::with_template("{elapsed_precise} [{bar:32.cyan/blue}] {human_pos}/{human_len} steps  {per_sec}  ETA {eta}  {msg}")
+            ProgressStyle::with_template("{elapsed_precise} [{bar:32.cyan/blue}] {human_pos}/{human_len} steps  {rate}  ETA {eta}  {msg}")
                 .expect("a valid template")
+                .with_key("rate", |state: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                    let _ = write!(w, "{:.0} steps/s", state.per_sec());
+                })
                 .progress_chars("=> "),
         );
         bar.set_position(self.counters.step);
