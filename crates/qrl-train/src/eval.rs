@@ -43,12 +43,24 @@ pub fn greedy(q: &[f32]) -> usize {
     q.iter().enumerate().fold(0, |best, (a, &v)| if v > q[best] { a } else { best })
 }
 
-pub fn run(args: EvalArgs) -> Result<()> {
-    let (mut net, info) = read_checkpoint(&args.checkpoint)?;
-    let game: Game = info.game.parse().map_err(anyhow::Error::msg)?;
-    if !(0.0..=1.0).contains(&args.epsilon) {
-        anyhow::bail!("--epsilon must be between 0 and 1, got {}", args.epsilon);
+/// With probability `epsilon` a uniformly random action, otherwise None (act greedily): one
+/// mechanism for training, evaluation and recording, drawing the same numbers in the same order.
+pub fn explore(rng: &mut Rng, epsilon: f64) -> Option<usize> {
+    (rng.uniform() < epsilon).then(|| rng.below(ACTIONS.len()))
+}
+
+/// A checkpoint's model and game, for playing with `epsilon`-greedy actions.
+pub fn open_player(checkpoint: &Path, epsilon: f64) -> Result<(QNetwork, checkpoint::CheckpointInfo, Game)> {
+    if !(0.0..=1.0).contains(&epsilon) {
+        anyhow::bail!("--epsilon must be between 0 and 1, got {epsilon}");
     }
+    let (net, info) = read_checkpoint(checkpoint)?;
+    let game: Game = info.game.parse().map_err(anyhow::Error::msg)?;
+    Ok((net, info, game))
+}
+
+pub fn run(args: EvalArgs) -> Result<()> {
+    let (mut net, info, game) = open_player(&args.checkpoint, args.epsilon)?;
     let mut env = AtariEnv::new(game, args.seed as i32)?;
     let mut rng = Rng::stream(args.seed, "eval");
     let mut observation = vec![0u8; OBS_LEN];
@@ -57,11 +69,12 @@ pub fn run(args: EvalArgs) -> Result<()> {
         let mut stack = FrameStack::new(env.reset());
         let (mut total, mut steps) = (0.0f64, 0u64);
         loop {
-            let action = if rng.uniform() < args.epsilon {
-                rng.below(ACTIONS.len())
-            } else {
-                stack.observation(&mut observation);
-                greedy(net.forward(&observation, 1)?)
+            let action = match explore(&mut rng, args.epsilon) {
+                Some(random) => random,
+                None => {
+                    stack.observation(&mut observation);
+                    greedy(net.forward(&observation, 1)?)
+                }
             };
             let step = env.step(action)?;
             stack.push(env.frame());

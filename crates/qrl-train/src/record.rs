@@ -1,10 +1,10 @@
 //! `train record`: play episodes with a checkpoint and write a recording for the playground.
 
-use crate::eval::{greedy, read_checkpoint};
+use crate::eval::{explore, greedy, open_player};
 use anyhow::Result;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use qrl_atari::{AtariEnv, Game, ACTIONS, ACTION_NAMES};
+use qrl_atari::{AtariEnv, ACTION_NAMES};
 use qrl_core::model::OBS_LEN;
 use qrl_core::observation::FrameStack;
 use qrl_core::recording::{EpisodeSummary, Recording};
@@ -35,11 +35,7 @@ pub struct RecordArgs {
 }
 
 pub fn run(args: RecordArgs) -> Result<()> {
-    let (mut net, info) = read_checkpoint(&args.checkpoint)?;
-    let game: Game = info.game.parse().map_err(anyhow::Error::msg)?;
-    if !(0.0..=1.0).contains(&args.epsilon) {
-        anyhow::bail!("--epsilon must be between 0 and 1, got {}", args.epsilon);
-    }
+    let (mut net, info, game) = open_player(&args.checkpoint, args.epsilon)?;
     let mut env = AtariEnv::new(game, args.seed as i32)?;
     env.start_recording();
     let mut rng = Rng::stream(args.seed, "record");
@@ -62,7 +58,7 @@ pub fn run(args: RecordArgs) -> Result<()> {
             if let Some(z) = net.expectations() {
                 recording.expectations.extend(z.iter().map(|&v| v as f32));
             }
-            let action = if rng.uniform() < args.epsilon { rng.below(ACTIONS.len()) } else { greedy(&q) };
+            let action = explore(&mut rng, args.epsilon).unwrap_or_else(|| greedy(&q));
             let step = env.step(action)?;
             stack.push(env.frame());
             recording.action.push(action as u8);

@@ -12,7 +12,7 @@ use crate::logs::{truncate_after, Events, Table};
 use crate::persist::{self, MODEL_FILE, REPLAY_FILE, STATE_FILE};
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use qrl_atari::{AtariEnv, EnvState, ACTIONS};
+use qrl_atari::{AtariEnv, EnvState};
 use qrl_core::checkpoint::{self, CheckpointInfo};
 use qrl_core::dqn::{Batch, Learner, ReplayMemory};
 use qrl_core::model::OBS_LEN;
@@ -182,8 +182,8 @@ impl Run {
 
     /// Epsilon-greedy on the online network.
     fn act(&mut self, epsilon: f64) -> Result<usize> {
-        if self.explore.uniform() < epsilon {
-            return Ok(self.explore.below(ACTIONS.len()));
+        if let Some(random) = crate::eval::explore(&mut self.explore, epsilon) {
+            return Ok(random);
         }
         self.stack.observation(&mut self.observation);
         let q = self.learner.online.forward(&self.observation, 1)?;
