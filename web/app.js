@@ -93,6 +93,8 @@ function describe() {
 // ---- one frame -------------------------------------------------------------------------------
 
 const screenCtx = $("screen").getContext("2d");
+const panels = Object.fromEntries([...document.querySelectorAll("details.panel")].map((d) => [d.id.replace("panel-", ""), d]));
+const isOpen = (panel) => panels[panel].open;
 const obsCtx = [...document.querySelectorAll("canvas.obs")].map((c) => c.getContext("2d"));
 const obsImages = obsCtx.map(() => new ImageData(84, 84));
 
@@ -101,15 +103,18 @@ function show(step) {
   const { replay, model } = state;
   state.step = step;
   const recorded = replay.recorded(step);
-  const rgba = replay.screenRgba(recorded.screen);
-  screenCtx.putImageData(new ImageData(new Uint8ClampedArray(rgba.buffer, rgba.byteOffset, rgba.length), 160, 210), 0, 0);
+  // A closed panel is not drawn; opening it draws the current frame (see the toggle handler).
+  if (isOpen("screen")) {
+    const rgba = replay.screenRgba(recorded.screen);
+    screenCtx.putImageData(new ImageData(new Uint8ClampedArray(rgba.buffer, rgba.byteOffset, rgba.length), 160, 210), 0, 0);
+  }
   const observation = replay.observation(step);
-  drawObservation(observation);
+  if (isOpen("frames")) drawObservation(observation);
   const a = model.analyze(observation);
-  drawQ(a, recorded);
-  drawBloch(a.bloch);
-  state.circuitAngles?.(a.latent);
-  drawLatent(a.latent);
+  if (isOpen("q")) drawQ(a, recorded);
+  if (isOpen("qubits")) drawBloch(a.bloch);
+  if (isOpen("circuit")) state.circuitAngles?.(a.latent);
+  if (isOpen("latent")) drawLatent(a.latent);
   drawTimelineMarker();
   $("scrub").value = String(step);
   $("step-label").value = `${step} / ${replay.steps - 1}`;
@@ -117,6 +122,7 @@ function show(step) {
   const ms = performance.now() - t0;
   state.frameMs = state.frameMs === undefined ? ms : 0.9 * state.frameMs + 0.1 * ms;
   $("timing").textContent = `${state.frameMs.toFixed(1)} ms per frame`;
+  $("timing").dataset.ms = String(ms);
   document.body.dataset.step = String(step);
   saveUrl();
 }
@@ -173,36 +179,44 @@ function drawQ(analysis, recorded) {
     : `the native trainer recorded ${recorded.q.map((v) => v.toFixed(5)).join(", ")}: largest difference ${diff.toExponential(1)}`;
 }
 
-// A Bloch sphere in a simple oblique projection: x to the right, z up, y receding.
+// A Bloch sphere in a simple oblique projection: x to the right, z up, y receding. The sphere is
+// drawn once into `blochSphere`; a frame draws only the state's arrow over it.
+const BLOCH = { size: 120, c: 60, r: 48 };
+const blochSphere = (() => {
+  const { size, c, r } = BLOCH;
+  const canvas = Object.assign(document.createElement("canvas"), { width: size, height: size });
+  const ctx = canvas.getContext("2d");
+  ctx.strokeStyle = "#c5cbd6";
+  ctx.beginPath(); ctx.arc(c, c, r, 0, 2 * Math.PI); ctx.stroke();
+  ctx.beginPath(); ctx.ellipse(c, c, r, r * 0.35, 0, 0, 2 * Math.PI); ctx.stroke();
+  ctx.strokeStyle = "#e3e6ec";
+  ctx.beginPath(); ctx.moveTo(c, c - r); ctx.lineTo(c, c + r); ctx.stroke();
+  ctx.fillStyle = "#5c6475"; ctx.font = "10px sans-serif"; ctx.fillText("|0⟩", c + 4, c - r + 10); ctx.fillText("|1⟩", c + 4, c + r - 2);
+  return canvas;
+})();
+
 function drawBloch(bloch) {
   const container = $("bloch");
+  const { size, c, r } = BLOCH;
   if (container.children.length !== bloch.length) {
-    container.replaceChildren(...bloch.map((_, q) => {
+    container.replaceChildren(...bloch.map(() => {
       const figure = document.createElement("figure");
-      const canvas = Object.assign(document.createElement("canvas"), { width: 120, height: 120 });
-      const caption = document.createElement("figcaption");
-      figure.append(canvas, caption);
+      const canvas = Object.assign(document.createElement("canvas"), { width: size, height: size });
+      const ctx = canvas.getContext("2d");
+      ctx.strokeStyle = ctx.fillStyle = "#2b7bd6";
+      figure.append(canvas, document.createElement("figcaption"));
       return figure;
     }));
   }
   bloch.forEach(([x, y, z], q) => {
-    const figure = container.children[q];
-    const ctx = figure.querySelector("canvas").getContext("2d");
-    const c = 60, r = 48;
-    const project = (vx, vy, vz) => [c + r * (vx + 0.35 * vy), c - r * (vz + 0.35 * vy)];
-    ctx.clearRect(0, 0, 120, 120);
-    ctx.strokeStyle = "#c5cbd6";
-    ctx.beginPath(); ctx.arc(c, c, r, 0, 2 * Math.PI); ctx.stroke();
-    ctx.beginPath(); ctx.ellipse(c, c, r, r * 0.35, 0, 0, 2 * Math.PI); ctx.stroke();
-    ctx.strokeStyle = "#e3e6ec";
-    ctx.beginPath(); ctx.moveTo(c, c - r); ctx.lineTo(c, c + r); ctx.stroke();
-    const [px, py] = project(x, y, z);
-    ctx.strokeStyle = "#2b7bd6"; ctx.lineWidth = 3;
+    const [canvas, caption] = container.children[q].children;
+    const ctx = canvas.getContext("2d");
+    const px = c + r * (x + 0.35 * y), py = c - r * (z + 0.35 * y);
+    ctx.clearRect(0, 0, size, size);
+    ctx.drawImage(blochSphere, 0, 0);
+    ctx.lineWidth = 3;
     ctx.beginPath(); ctx.moveTo(c, c); ctx.lineTo(px, py); ctx.stroke();
-    ctx.lineWidth = 1;
-    ctx.fillStyle = "#2b7bd6"; ctx.beginPath(); ctx.arc(px, py, 4, 0, 2 * Math.PI); ctx.fill();
-    ctx.fillStyle = "#5c6475"; ctx.font = "10px sans-serif"; ctx.fillText("|0⟩", c + 4, c - r + 10); ctx.fillText("|1⟩", c + 4, c + r - 2);
-    const caption = figure.querySelector("figcaption");
+    ctx.beginPath(); ctx.arc(px, py, 4, 0, 2 * Math.PI); ctx.fill();
     caption.textContent = `q${q}: ⟨Z⟩ ${z.toFixed(3)} · |r| ${Math.hypot(x, y, z).toFixed(2)}`;
     caption.dataset.z = String(z);
   });
@@ -222,22 +236,31 @@ function setupCircuit() {
   state.circuitAngles = (latent) => showAngles(null, latent);
 }
 
+// The axis and the feature names are drawn once per feature count into `latentAxes`.
+let latentAxes = null;
 function drawLatent(latent) {
   const canvas = $("latent");
   const ctx = canvas.getContext("2d");
+  const w = canvas.width / Math.max(1, latent.length), mid = canvas.height / 2;
+  if (latentAxes?.count !== latent.length) {
+    const axes = Object.assign(document.createElement("canvas"), { width: canvas.width, height: canvas.height });
+    const a = axes.getContext("2d");
+    a.strokeStyle = "#9aa3b5"; a.beginPath(); a.moveTo(0, mid); a.lineTo(canvas.width, mid); a.stroke();
+    a.fillStyle = "#5c6475"; a.font = "9px sans-serif";
+    latent.forEach((_, k) => a.fillText(`x${k}`, k * w + 3, canvas.height - 1));
+    latentAxes = { count: latent.length, canvas: axes };
+  }
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   if (!latent.length) return;
-  const w = canvas.width / latent.length, mid = canvas.height / 2;
+  ctx.drawImage(latentAxes.canvas, 0, 0);
   const scale = Math.max(Math.PI, ...latent.map(Math.abs));
-  ctx.strokeStyle = "#9aa3b5"; ctx.beginPath(); ctx.moveTo(0, mid); ctx.lineTo(canvas.width, mid); ctx.stroke();
   latent.forEach((v, k) => {
     const h = (v / scale) * (mid - 12);
     ctx.fillStyle = v >= 0 ? "#2b7bd6" : "#d6552b";
     ctx.fillRect(k * w + 2, mid - Math.max(h, 0), w - 4, Math.abs(h));
-    ctx.fillStyle = "#5c6475"; ctx.font = "9px sans-serif";
-    ctx.fillText(`x${k}`, k * w + 3, canvas.height - 1);
   });
-  ctx.fillStyle = "#5c6475"; ctx.fillText(`±${scale.toFixed(2)}`, 2, 10);
+  const label = scale.toFixed(2);
+  if ($("latent-scale").value !== label) $("latent-scale").value = label;
 }
 
 // ---- the episode timeline ----------------------------------------------------------------------
@@ -568,7 +591,12 @@ function restoreUrl() {
   if (params.has("speed")) { state.speed = Number(params.get("speed")) || 1; $("speed").value = String(state.speed); }
   return { game: params.get("game") in GAMES ? params.get("game") : "pong", step: Math.max(0, Number(params.get("step")) || 0) };
 }
-for (const d of document.querySelectorAll("details.panel")) d.addEventListener("toggle", saveUrl);
+for (const d of Object.values(panels)) {
+  d.addEventListener("toggle", () => {
+    saveUrl();
+    if (d.open && state.replay) show(state.step);
+  });
+}
 
 // ---- start ----------------------------------------------------------------------------------------
 

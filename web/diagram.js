@@ -38,11 +38,14 @@ export function drawDiagram(container, layout, qubits) {
     root.append(value);
   }
   container.replaceChildren(root);
-  // theta may be null: the trained angles are then named, not valued.
+  // theta may be null: the trained angles are then named, not valued. A label is written only
+  // when its text changes, since every write makes the browser lay the diagram out again.
   return (theta, inputs) => {
-    for (const { el, angle } of valueLabels) {
+    for (const label of valueLabels) {
+      const { angle } = label;
       const v = angle.source === "input" ? inputs[angle.index] : theta?.[angle.index];
-      el.textContent = v === undefined ? (angle.source === "input" ? `x${angle.index}` : `θ${angle.index}`) : v.toFixed(2);
+      const text = v === undefined ? (angle.source === "input" ? `x${angle.index}` : `θ${angle.index}`) : v.toFixed(2);
+      if (text !== label.text) label.el.textContent = label.text = text;
     }
   };
 }

@@ -3,16 +3,13 @@
 // stored in the bundled recording, read here without the page's help.
 import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
-import { createServer } from "node:http";
 import { readFile, mkdir } from "node:fs/promises";
 import { gunzipSync } from "node:zlib";
-import { extname, join, normalize } from "node:path";
+import { join } from "node:path";
 import { fileURLToPath } from "node:url";
-import { chromium } from "playwright-core";
+import { WEB, serveWeb, launchChromium } from "./harness.mjs";
 
-const WEB = fileURLToPath(new URL("../../web/", import.meta.url));
 const OUT = fileURLToPath(new URL("../../target/e2e/", import.meta.url));
-const TYPES = { ".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".wasm": "application/wasm" };
 
 let server, browser, page, base;
 const pageErrors = [];
@@ -46,24 +43,9 @@ async function goTo(step) {
 }
 
 before(async () => {
-  server = createServer(async (req, res) => {
-    const requested = normalize(decodeURIComponent(new URL(req.url, "http://x").pathname)).replace(/^\/+/, "");
-    const path = requested === "" || requested === "." ? "index.html" : requested;
-    try {
-      if (path.startsWith("..")) throw new Error("outside web/");
-      const body = await readFile(join(WEB, path));
-      res.writeHead(200, { "content-type": TYPES[extname(path)] ?? "application/octet-stream" });
-      res.end(body);
-    } catch {
-      res.writeHead(404).end();
-    }
-  });
-  await new Promise((resolve) => server.listen(0, "127.0.0.1", resolve));
-  base = `http://127.0.0.1:${server.address().port}/`;
-  browser = await chromium.launch({
-    executablePath: "/usr/bin/chromium",
-    args: ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"],
-  });
+  server = await serveWeb();
+  base = server.base;
+  browser = await launchChromium();
   page = await browser.newPage({ viewport: { width: 1400, height: 1800 } });
   page.on("pageerror", (err) => pageErrors.push(err.message));
   await page.goto(base);
@@ -90,6 +72,19 @@ test("the page shows the native model's Q-values on every frame it replays", asy
   const bloch = await page.$$eval("#bloch figcaption", (els) => els.map((e) => Number(e.dataset.z)));
   assert.equal(bloch.length, 4);
   bloch.forEach((z) => assert.ok(Math.abs(z) <= 1));
+});
+
+test("a closed panel is skipped, and shows the current frame when opened again", async () => {
+  const native = await nativeRecording("pong.qrlrec");
+  await goTo(30);
+  await page.click("#panel-q > summary");
+  assert.equal(await page.$eval("#panel-q", (d) => d.open), false);
+  await goTo(31);
+  await goTo(32);
+  await page.click("#panel-q > summary");
+  await page.waitForFunction(() => document.getElementById("panel-q").open);
+  const shown = await shownQ();
+  shown.forEach((v, a) => assert.ok(Math.abs(v - native.q(32, a)) <= 1e-4, `step 32 action ${a}: page ${v}, native ${native.q(32, a)}`));
 });
 
 test("the other game loads with its own model and recording", async () => {

@@ -237,8 +237,14 @@ impl Linear {
 }
 
 /// ReLU in place; its backward needs only the output (positive where the input was).
+/// A comparison, not `f32::max`: it lets a NaN through for the training guards to see, and
+/// compiles to a select in wasm instead of a call to `fmaxf`.
 pub fn relu_forward(x: &mut [f32]) {
-    x.iter_mut().for_each(|v| *v = v.max(0.0));
+    x.iter_mut().for_each(|v| {
+        if *v < 0.0 {
+            *v = 0.0;
+        }
+    });
 }
 
 pub fn relu_backward(output: &[f32], grad: &mut [f32]) {

@@ -207,6 +207,8 @@ struct Analysis {
 pub struct Replay {
     rec: Recording,
     cache: FrameCache,
+    /// The console's palette as RGBA, one entry per screen byte.
+    rgba: [[u8; 4]; 256],
 }
 
 #[derive(Serialize)]
@@ -226,7 +228,11 @@ impl Replay {
     /// Parses a recording's payload (the page has already gunzipped the file).
     #[wasm_bindgen(js_name = fromBytes)]
     pub fn from_bytes(payload: &[u8]) -> Result<Replay, JsError> {
-        Ok(Replay { rec: Recording::parse(payload)?, cache: FrameCache::default() })
+        let rgba = std::array::from_fn(|index| {
+            let [r, g, b] = rgb(index as u8);
+            [r, g, b, 255]
+        });
+        Ok(Replay { rec: Recording::parse(payload)?, cache: FrameCache::default(), rgba })
     }
 
     #[wasm_bindgen(getter)]
@@ -259,10 +265,9 @@ impl Replay {
         if frame >= self.rec.frame_count() {
             return Err(JsError::new(&format!("frame {frame} is past the recording's {} frames", self.rec.frame_count())));
         }
-        let mut out = Vec::with_capacity(SCREEN_LEN * 4);
-        for &index in self.rec.screen(frame) {
-            let [r, g, b] = rgb(index);
-            out.extend_from_slice(&[r, g, b, 255]);
+        let mut out = vec![0u8; SCREEN_LEN * 4];
+        for (pixel, &index) in out.chunks_exact_mut(4).zip(self.rec.screen(frame)) {
+            pixel.copy_from_slice(&self.rgba[index as usize]);
         }
         Ok(out)
     }
