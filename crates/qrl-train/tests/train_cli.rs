@@ -196,3 +196,42 @@ fn killing_the_trainer_at_random_moments_loses_and_corrupts_nothing() {
         }
     }
 }
+
+/// A disk that fills up, simulated with a file-size limit (`ulimit -f`, with SIGXFSZ ignored so
+/// that writes fail with EFBIG as they would with ENOSPC): the checkpoint being written fails with a
+/// message naming its file, nothing half-written is left, the previous checkpoint stays `latest`,
+/// and once there is room again the run resumes to the same end as one that never failed.
+#[test]
+fn a_full_disk_stops_the_run_with_a_message_and_keeps_the_last_checkpoint() {
+    let root = tempfile::tempdir().unwrap();
+    let (run, whole) = (root.path().join("run"), root.path().join("whole"));
+    small_run(&whole, "5", "1200");
+    small_run(&run, "5", "600");
+    let before = std::fs::read(run.join("checkpoints/latest/model.safetensors")).unwrap();
+    // Far less than a checkpoint's model file, far more than a log line.
+    let limited = Command::new("bash")
+        .args(["-c", r#"trap "" XFSZ; ulimit -f 64; exec "$0" "$@""#, env!("CARGO_BIN_EXE_train")])
+        .args(["--resume", run.to_str().unwrap(), "--steps", "1200", "--quiet"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&limited.stderr);
+    assert_eq!(limited.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("model.safetensors") && stderr.contains("File too large"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let names: Vec<String> = std::fs::read_dir(run.join("checkpoints")).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    assert!(names.iter().all(|n| !n.contains("tmp")), "a temporary checkpoint was left behind: {names:?}");
+    assert!(!names.iter().any(|n| n == "step-00001200"), "{names:?}");
+    assert_eq!(std::fs::read(run.join("checkpoints/latest/model.safetensors")).unwrap(), before, "latest is still step 600");
+    ok(train(&["--resume", run.to_str().unwrap(), "--steps", "1200", "--quiet"]));
+    assert_eq!(episodes(&run), episodes(&whole));
+    assert_eq!(train_rows(&run), train_rows(&whole));
+}
+
+#[test]
+fn an_unwritable_run_folder_is_an_error_naming_it() {
+    // Root may write anywhere a mode bit forbids, but not under /proc.
+    let out = train(&["--game", "pong", "--steps", "100", "--warmup-steps", "50", "--out", "/proc/qrl-run"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("creating the run folder /proc/qrl-run"), "{stderr}");
+}
