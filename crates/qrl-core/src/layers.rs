@@ -8,7 +8,7 @@
 //! Backward accumulates parameter gradients into `Param::grad` (zeroed by the caller per step).
 
 use crate::circuit::{Circuit, Workspace};
-use crate::linalg::{gemm, Operand};
+use crate::linalg::{gemm, transpose, Operand};
 use crate::rng::Rng;
 
 /// A named trainable tensor with its gradient. The name's first part (`conv1` of `conv1.weight`)
@@ -43,7 +43,39 @@ impl Param {
     }
 }
 
-/// A valid-padding 2-D convolution with stride, as one matrix product per batch (im2col).
+/// A conv layer's input: the observation's bytes, scaled as they are read, or floats.
+#[derive(Debug, Clone, Copy)]
+pub enum ConvInput<'a> {
+    Bytes(&'a [u8], f32),
+    Floats(&'a [f32]),
+}
+
+impl ConvInput<'_> {
+    fn len(&self) -> usize {
+        match self {
+            ConvInput::Bytes(x, _) => x.len(),
+            ConvInput::Floats(x) => x.len(),
+        }
+    }
+    /// Copies `dst.len()` values from `offset` into `dst`.
+    fn read(&self, offset: usize, dst: &mut [f32]) {
+        match *self {
+            ConvInput::Bytes(x, scale) => {
+                let len = dst.len();
+                for (d, &v) in dst.iter_mut().zip(&x[offset..offset + len]) {
+                    *d = v as f32 * scale;
+                }
+            }
+            ConvInput::Floats(x) => dst.copy_from_slice(&x[offset..offset + dst.len()]),
+        }
+    }
+}
+
+/// A valid-padding 2-D convolution with stride, as matrix products (im2col) over a few samples at
+/// a time: each piece's im2col rows stay in the cache from being written to being multiplied,
+/// the pieces run on all cores ([`crate::parallel`]), and backward rebuilds the rows from the
+/// input instead of keeping them (for conv1 at batch 64 they would be 26 MB, written and read
+/// twice from memory per network and update).
 #[derive(Debug, Clone)]
 pub struct Conv2d {
     pub weight: Param,
@@ -56,12 +88,23 @@ pub struct Conv2d {
     pub out_h: usize,
     pub out_w: usize,
     pub out_c: usize,
-    /// The im2col matrix of the last input: `[batch * out_h * out_w, kernel * kernel * in_c]`,
-    /// each row the receptive field of one output position in (ky, kx, c) order.
+    batch: usize,
+    /// Backward's weight gradient of each piece, summed in piece order afterwards so that the sum
+    /// does not depend on which thread took which piece.
+    partial_grads: Vec<f32>,
+    scratch: Vec<ConvScratch>,
+}
+
+/// One thread's buffers: a piece's im2col rows (each the receptive field of one output position
+/// in (ky, kx, c) order) and their gradient.
+#[derive(Debug, Clone, Default)]
+struct ConvScratch {
     cols: Vec<f32>,
     grad_cols: Vec<f32>,
-    batch: usize,
 }
+
+/// About this many bytes of im2col rows per piece: a piece's rows fit in a core's L2 cache.
+const PIECE_BYTES: usize = 512 * 1024;
 
 impl Conv2d {
     #[allow(clippy::too_many_arguments)]
@@ -81,106 +124,134 @@ impl Conv2d {
             out_h,
             out_w,
             out_c,
-            cols: Vec::new(),
-            grad_cols: Vec::new(),
             batch: 0,
+            partial_grads: Vec::new(),
+            scratch: Vec::new(),
         }
     }
 
     pub fn output_len(&self) -> usize {
         self.out_h * self.out_w * self.out_c
     }
+    fn input_len(&self) -> usize {
+        self.in_h * self.in_w * self.in_c
+    }
     fn patch_len(&self) -> usize {
         self.kernel * self.kernel * self.in_c
     }
+    fn positions(&self) -> usize {
+        self.out_h * self.out_w
+    }
+    /// Samples per piece.
+    fn piece(&self) -> usize {
+        (PIECE_BYTES / (self.positions() * self.patch_len() * 4)).max(1)
+    }
 
-    /// Fills `cols` from an NHWC input given as `read(offset, destination)`, so that the first
-    /// layer can read bytes and scale them on the fly while later layers copy floats.
-    fn im2col(&mut self, batch: usize, mut read: impl FnMut(usize, &mut [f32])) {
+    /// Fills `cols` with the im2col rows of samples `first..first + count` of `input`.
+    fn im2col(&self, input: ConvInput, first: usize, count: usize, cols: &mut Vec<f32>) {
         let (k, s, c) = (self.kernel, self.stride, self.in_c);
         let patch = self.patch_len();
         let run = k * c; // one kernel row: k neighbouring pixels, contiguous in NHWC
-        self.cols.resize(batch * self.out_h * self.out_w * patch, 0.0);
-        self.batch = batch;
-        let image = self.in_h * self.in_w * c;
-        let mut row = 0;
-        for n in 0..batch {
+        cols.resize(count * self.positions() * patch, 0.0);
+        let mut rows = cols.chunks_exact_mut(patch);
+        for n in first..first + count {
             for oy in 0..self.out_h {
                 for ox in 0..self.out_w {
-                    let dst = &mut self.cols[row * patch..(row + 1) * patch];
+                    let dst = rows.next().expect("sized above");
                     for ky in 0..k {
-                        let src = n * image + ((oy * s + ky) * self.in_w + ox * s) * c;
-                        read(src, &mut dst[ky * run..(ky + 1) * run]);
+                        let src = n * self.input_len() + ((oy * s + ky) * self.in_w + ox * s) * c;
+                        input.read(src, &mut dst[ky * run..(ky + 1) * run]);
                     }
-                    row += 1;
                 }
             }
         }
     }
 
-    /// out = conv(input) + bias, for `input` of floats.
-    pub fn forward(&mut self, input: &[f32], batch: usize, out: &mut Vec<f32>) {
-        debug_assert_eq!(input.len(), batch * self.in_h * self.in_w * self.in_c);
-        self.im2col(batch, |src, dst| dst.copy_from_slice(&input[src..src + dst.len()]));
-        self.product(out);
-    }
-
-    /// out = conv(input * scale) + bias, for `input` of bytes (the observation).
-    pub fn forward_bytes(&mut self, input: &[u8], scale: f32, batch: usize, out: &mut Vec<f32>) {
-        debug_assert_eq!(input.len(), batch * self.in_h * self.in_w * self.in_c);
-        self.im2col(batch, |src, dst| {
-            let len = dst.len();
-            for (d, &x) in dst.iter_mut().zip(&input[src..src + len]) {
-                *d = x as f32 * scale;
-            }
-        });
-        self.product(out);
-    }
-
-    fn product(&self, out: &mut Vec<f32>) {
-        let rows = self.batch * self.out_h * self.out_w;
-        out.resize(rows * self.out_c, 0.0);
-        for row in out.chunks_exact_mut(self.out_c) {
-            row.copy_from_slice(&self.bias.value);
-        }
-        let cols = Operand::new(&self.cols, rows, self.patch_len());
-        gemm(1.0, cols, Operand::new(&self.weight.value, self.patch_len(), self.out_c), 1.0, out);
-    }
-
-    /// Accumulates dW and db from `grad_out` (`[batch, out_h, out_w, out_c]`) and, when asked,
-    /// writes dLoss/d input into `grad_input`.
-    pub fn backward(&mut self, grad_out: &[f32], grad_input: Option<&mut Vec<f32>>) {
-        let rows = self.batch * self.out_h * self.out_w;
-        let patch = self.patch_len();
-        let g = Operand::new(grad_out, rows, self.out_c);
-        gemm(1.0, Operand::new(&self.cols, rows, patch).t(), g, 1.0, &mut self.weight.grad);
-        for row in grad_out.chunks_exact(self.out_c) {
-            for (b, x) in self.bias.grad.iter_mut().zip(row) {
-                *b += x;
-            }
-        }
-        let Some(grad_input) = grad_input else { return };
-        self.grad_cols.resize(rows * patch, 0.0);
-        gemm(1.0, g, Operand::new(&self.weight.value, patch, self.out_c).t(), 0.0, &mut self.grad_cols);
-        // col2im: every patch entry adds back into the input pixel it was copied from.
-        grad_input.clear();
-        grad_input.resize(self.batch * self.in_h * self.in_w * self.in_c, 0.0);
+    /// col2im: adds every entry of `grad_cols` (rows of one piece) into the input position it
+    /// was copied from; `grad_input` holds the piece's samples.
+    fn col2im(&self, grad_cols: &[f32], grad_input: &mut [f32]) {
         let (k, s, c) = (self.kernel, self.stride, self.in_c);
         let run = k * c;
-        let image = self.in_h * self.in_w * c;
-        let mut row = 0;
-        for n in 0..self.batch {
+        let mut rows = grad_cols.chunks_exact(self.patch_len());
+        for n in 0..grad_input.len() / self.input_len() {
             for oy in 0..self.out_h {
                 for ox in 0..self.out_w {
-                    let src = &self.grad_cols[row * patch..(row + 1) * patch];
+                    let src = rows.next().expect("one row per output position");
                     for ky in 0..k {
-                        let dst = n * image + ((oy * s + ky) * self.in_w + ox * s) * c;
+                        let dst = n * self.input_len() + ((oy * s + ky) * self.in_w + ox * s) * c;
                         for (d, x) in grad_input[dst..dst + run].iter_mut().zip(&src[ky * run..(ky + 1) * run]) {
                             *d += x;
                         }
                     }
-                    row += 1;
                 }
+            }
+        }
+    }
+
+    /// out = conv(input) + bias, `[batch, out_h, out_w, out_c]`.
+    pub fn forward(&mut self, input: ConvInput, batch: usize, out: &mut Vec<f32>) {
+        assert_eq!(input.len(), batch * self.input_len(), "conv input has the wrong size");
+        self.batch = batch;
+        let (piece, per_sample, patch) = (self.piece(), self.output_len(), self.patch_len());
+        out.resize(batch * per_sample, 0.0);
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let this = &*self;
+        crate::parallel::for_each(out.chunks_mut(piece * per_sample).enumerate(), &mut scratch, |(i, out), scratch| {
+            let count = out.len() / per_sample;
+            this.im2col(input, i * piece, count, &mut scratch.cols);
+            for row in out.chunks_exact_mut(this.out_c) {
+                row.copy_from_slice(&this.bias.value);
+            }
+            let cols = Operand::new(&scratch.cols, count * this.positions(), patch);
+            gemm(1.0, cols, Operand::new(&this.weight.value, patch, this.out_c), 1.0, out);
+        });
+        self.scratch = scratch;
+    }
+
+    /// Accumulates dW and db from `grad_out` (`[batch, out_h, out_w, out_c]`) for the `input` of
+    /// the last forward pass and, when asked, writes dLoss/d input into `grad_input`.
+    pub fn backward(&mut self, input: ConvInput, grad_out: &[f32], grad_input: Option<&mut Vec<f32>>) {
+        let (batch, piece, per_sample, patch) = (self.batch, self.piece(), self.output_len(), self.patch_len());
+        assert_eq!(input.len(), batch * self.input_len(), "conv input has the wrong size");
+        assert_eq!(grad_out.len(), batch * per_sample, "conv output gradient has the wrong size");
+        let pieces = batch.div_ceil(piece);
+        let weights = self.weight.value.len();
+        let mut partial_grads = std::mem::take(&mut self.partial_grads);
+        partial_grads.resize(pieces * weights, 0.0);
+        let grad_input_pieces: Vec<Option<&mut [f32]>> = match grad_input {
+            Some(g) => {
+                g.clear();
+                g.resize(batch * self.input_len(), 0.0);
+                g.chunks_mut(piece * self.input_len()).map(Some).collect()
+            }
+            None => (0..pieces).map(|_| None).collect(),
+        };
+        // The input gradient multiplies by W^T: transposed once here rather than in every piece.
+        let weight_t = transpose(&self.weight.value, patch, self.out_c);
+        let items = partial_grads.chunks_mut(weights).zip(grad_out.chunks(piece * per_sample)).zip(grad_input_pieces).enumerate();
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let this = &*self;
+        crate::parallel::for_each(items, &mut scratch, |(i, ((partial, g), grad_input)), scratch| {
+            let rows = g.len() / this.out_c;
+            this.im2col(input, i * piece, rows / this.positions(), &mut scratch.cols);
+            let g = Operand::new(g, rows, this.out_c);
+            gemm(1.0, Operand::new(&scratch.cols, rows, patch).t(), g, 0.0, partial);
+            if let Some(grad_input) = grad_input {
+                scratch.grad_cols.resize(rows * patch, 0.0);
+                gemm(1.0, g, Operand::new(&weight_t, this.out_c, patch), 0.0, &mut scratch.grad_cols);
+                this.col2im(&scratch.grad_cols, grad_input);
+            }
+        });
+        self.scratch = scratch;
+        for partial in partial_grads.chunks_exact(weights) {
+            for (w, p) in self.weight.grad.iter_mut().zip(partial) {
+                *w += p;
+            }
+        }
+        self.partial_grads = partial_grads;
+        for row in grad_out.chunks_exact(self.out_c) {
+            for (b, x) in self.bias.grad.iter_mut().zip(row) {
+                *b += x;
             }
         }
     }

@@ -22,6 +22,7 @@ pub mod model;
 pub mod npy;
 pub mod observation;
 pub mod optim;
+pub mod parallel;
 pub mod preprocess;
 pub mod recording;
 pub mod rng;

@@ -13,7 +13,7 @@
 //! to (-pi, pi) as the paper's ablation does.
 
 use crate::circuit::{Circuit, CircuitError};
-use crate::layers::{
+use crate::layers::{ConvInput, 
     relu_backward, relu_forward, tanh_pi_backward, tanh_pi_forward, CircuitGradient, Conv2d, Linear, Param, PqcLayer,
 };
 use crate::rng::Rng;
@@ -122,6 +122,8 @@ pub struct QNetwork {
     conv3: Conv2d,
     head: Head,
     batch: usize,
+    /// The last forward pass's observations, which conv1's backward reads again.
+    observations: Vec<u8>,
     a1: Vec<f32>,
     a2: Vec<f32>,
     a3: Vec<f32>,
@@ -170,6 +172,7 @@ impl QNetwork {
             conv3,
             head,
             batch: 0,
+            observations: Vec::new(),
             a1: Vec::new(),
             a2: Vec::new(),
             a3: Vec::new(),
@@ -194,11 +197,13 @@ impl QNetwork {
             return Err(ModelError::Observation { expected: batch * OBS_LEN, got: observations.len(), batch });
         }
         self.batch = batch;
-        self.conv1.forward_bytes(observations, 1.0 / 255.0, batch, &mut self.a1);
+        self.observations.clear();
+        self.observations.extend_from_slice(observations);
+        self.conv1.forward(ConvInput::Bytes(observations, 1.0 / 255.0), batch, &mut self.a1);
         relu_forward(&mut self.a1);
-        self.conv2.forward(&self.a1, batch, &mut self.a2);
+        self.conv2.forward(ConvInput::Floats(&self.a1), batch, &mut self.a2);
         relu_forward(&mut self.a2);
-        self.conv3.forward(&self.a2, batch, &mut self.a3);
+        self.conv3.forward(ConvInput::Floats(&self.a2), batch, &mut self.a3);
         relu_forward(&mut self.a3);
         let tanh = self.config.latent_activation == LatentActivation::TanhPi;
         match &mut self.head {
@@ -305,11 +310,11 @@ impl QNetwork {
             }
         }
         relu_backward(&self.a3, &mut self.g3);
-        self.conv3.backward(&self.g3, Some(&mut self.g2));
+        self.conv3.backward(ConvInput::Floats(&self.a2), &self.g3, Some(&mut self.g2));
         relu_backward(&self.a2, &mut self.g2);
-        self.conv2.backward(&self.g2, Some(&mut self.g1));
+        self.conv2.backward(ConvInput::Floats(&self.a1), &self.g2, Some(&mut self.g1));
         relu_backward(&self.a1, &mut self.g1);
-        self.conv1.backward(&self.g1, None);
+        self.conv1.backward(ConvInput::Bytes(&self.observations, 1.0 / 255.0), &self.g1, None);
         Ok(())
     }
 

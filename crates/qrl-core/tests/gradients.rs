@@ -2,7 +2,7 @@
 //! against the textbook definition of a convolution.
 
 use qrl_core::circuit::Circuit;
-use qrl_core::layers::{relu_backward, relu_forward, tanh_pi_backward, tanh_pi_forward, CircuitGradient, Conv2d, Linear, PqcLayer};
+use qrl_core::layers::{relu_backward, relu_forward, tanh_pi_backward, tanh_pi_forward, CircuitGradient, Conv2d, ConvInput, Linear, PqcLayer};
 use qrl_core::model::{LatentActivation, ModelConfig, QNetwork, OBS_LEN};
 use qrl_core::rng::Rng;
 
@@ -30,16 +30,10 @@ fn check_elementwise(name: &str, values: &mut [f32], analytic: &[f32], h: f32, t
     }
 }
 
-#[test]
-fn conv2d_forward_is_the_textbook_convolution() {
-    let mut rng = Rng::seed(1);
-    let (h, w, c, out_c, k, s, batch) = (11, 9, 3, 5, 3, 2, 2);
-    let mut conv = Conv2d::new("c", (h, w, c), out_c, k, s, &mut rng);
-    conv.bias.value = normals(&mut rng, out_c);
-    let input = normals(&mut rng, batch * h * w * c);
-    let mut out = Vec::new();
-    conv.forward(&input, batch, &mut out);
-    assert_eq!((conv.out_h, conv.out_w), (5, 4));
+/// conv(input) by its definition, in f64.
+fn textbook_conv(conv: &Conv2d, input: &[f32], batch: usize) -> Vec<f64> {
+    let (h, w, c, k, s, out_c) = (conv.in_h, conv.in_w, conv.in_c, conv.kernel, conv.stride, conv.out_c);
+    let mut out = Vec::with_capacity(batch * conv.output_len());
     for n in 0..batch {
         for oy in 0..conv.out_h {
             for ox in 0..conv.out_w {
@@ -49,24 +43,47 @@ fn conv2d_forward_is_the_textbook_convolution() {
                         for kx in 0..k {
                             for i in 0..c {
                                 let x = input[((n * h + oy * s + ky) * w + ox * s + kx) * c + i];
-                                let wt = conv.weight.value[((ky * k + kx) * c + i) * out_c + o];
-                                sum += x as f64 * wt as f64;
+                                sum += x as f64 * conv.weight.value[((ky * k + kx) * c + i) * out_c + o] as f64;
                             }
                         }
                     }
-                    let got = out[((n * conv.out_h + oy) * conv.out_w + ox) * out_c + o];
-                    assert!((got as f64 - sum).abs() < 1e-5, "({n}, {oy}, {ox}, {o})");
+                    out.push(sum);
                 }
             }
         }
     }
-    // Bytes scaled on the fly give the same as floats scaled first.
-    let bytes: Vec<u8> = (0..batch * h * w * c).map(|_| rng.below(256) as u8).collect();
-    let scaled: Vec<f32> = bytes.iter().map(|&b| b as f32 / 255.0).collect();
-    let (mut a, mut b) = (Vec::new(), Vec::new());
-    conv.forward(&scaled, batch, &mut a);
-    conv.forward_bytes(&bytes, 1.0 / 255.0, batch, &mut b);
-    assert!(a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-6));
+    out
+}
+
+/// (input h, w, c, output channels, kernel, stride, batch): a small odd one, and conv2 and conv1
+/// of the models with batches that split into several pieces (the last one short), which take
+/// the AVX-512 product where there is one.
+const CONV_GEOMETRIES: [(usize, usize, usize, usize, usize, usize, usize); 3] =
+    [(11, 9, 3, 5, 3, 2, 2), (20, 20, 32, 64, 4, 2, 5), (84, 84, 4, 32, 8, 4, 3)];
+
+#[test]
+fn conv2d_forward_is_the_textbook_convolution() {
+    let mut rng = Rng::seed(1);
+    for (h, w, c, out_c, k, s, batch) in CONV_GEOMETRIES {
+        let mut conv = Conv2d::new("c", (h, w, c), out_c, k, s, &mut rng);
+        conv.bias.value = normals(&mut rng, out_c);
+        let input = normals(&mut rng, batch * h * w * c);
+        let mut out = Vec::new();
+        conv.forward(ConvInput::Floats(&input), batch, &mut out);
+        let expected = textbook_conv(&conv, &input, batch);
+        assert_eq!(out.len(), expected.len());
+        for (i, (&got, &want)) in out.iter().zip(&expected).enumerate() {
+            assert!((got as f64 - want).abs() < 1e-4 * (1.0 + want.abs()), "{h}x{w}x{c} -> {out_c} output {i}: {got} vs {want}");
+        }
+        // Bytes scaled on the fly give the same as floats scaled first.
+        let bytes: Vec<u8> = (0..batch * h * w * c).map(|_| rng.below(256) as u8).collect();
+        let scaled: Vec<f32> = bytes.iter().map(|&b| b as f32 / 255.0).collect();
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        conv.forward(ConvInput::Floats(&scaled), batch, &mut a);
+        conv.forward(ConvInput::Bytes(&bytes, 1.0 / 255.0), batch, &mut b);
+        assert!(a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-6));
+    }
+    assert_eq!(Conv2d::new("c", (11, 9, 3), 5, 3, 2, &mut rng).out_h, 5);
 }
 
 #[test]
@@ -77,14 +94,14 @@ fn conv2d_backward_matches_finite_differences() {
     let input = normals(&mut rng, batch * h * w * c);
     let r = normals(&mut rng, batch * conv.output_len());
     let mut out = Vec::new();
-    conv.forward(&input, batch, &mut out);
+    conv.forward(ConvInput::Floats(&input), batch, &mut out);
     let mut grad_input = Vec::new();
-    conv.backward(&r, Some(&mut grad_input));
+    conv.backward(ConvInput::Floats(&input), &r, Some(&mut grad_input));
     let (gw, gb) = (conv.weight.grad.clone(), conv.bias.grad.clone());
     // The layer is linear in each argument, so the differences are exact up to rounding.
     let loss = |conv: &mut Conv2d, input: &[f32]| {
         let mut out = Vec::new();
-        conv.forward(input, batch, &mut out);
+        conv.forward(ConvInput::Floats(input), batch, &mut out);
         dot(&out, &r)
     };
     let mut probe = conv.clone();
@@ -100,6 +117,42 @@ fn conv2d_backward_matches_finite_differences() {
         probe.bias.value.copy_from_slice(bv);
         loss(&mut probe, &input)
     });
+}
+
+/// The models' conv2 and conv1 geometries, whose batches split into pieces: the gradients along
+/// a random direction of the weights and of the input against central differences (exact up to
+/// rounding, the layer being linear in each).
+#[test]
+fn conv2d_backward_over_pieces_matches_directional_differences() {
+    let mut rng = Rng::seed(4);
+    for (h, w, c, out_c, k, s, batch) in &CONV_GEOMETRIES[1..] {
+        let (h, w, c, out_c, k, s, batch) = (*h, *w, *c, *out_c, *k, *s, *batch);
+        let mut conv = Conv2d::new("c", (h, w, c), out_c, k, s, &mut rng);
+        let input = normals(&mut rng, batch * h * w * c);
+        let r = normals(&mut rng, batch * conv.output_len());
+        let mut out = Vec::new();
+        conv.forward(ConvInput::Floats(&input), batch, &mut out);
+        let mut grad_input = Vec::new();
+        conv.backward(ConvInput::Floats(&input), &r, Some(&mut grad_input));
+        let loss = |conv: &mut Conv2d, input: &[f32]| {
+            let mut out = Vec::new();
+            conv.forward(ConvInput::Floats(input), batch, &mut out);
+            dot(&out, &r)
+        };
+        let along = |values: &[f32], d: &[f32], t: f32| -> Vec<f32> { values.iter().zip(d).map(|(v, d)| v + t * d).collect() };
+        let mut probe = conv.clone();
+        let d = normals(&mut rng, input.len());
+        let numeric = (loss(&mut probe, &along(&input, &d, 0.5)) - loss(&mut probe, &along(&input, &d, -0.5))) / 1.0;
+        let analytic = dot(&grad_input, &d);
+        assert!((numeric - analytic).abs() < 1e-3 * analytic.abs().max(1.0), "{h}x{w}x{c} d/d input: {analytic} vs {numeric}");
+        let d = normals(&mut rng, conv.weight.value.len());
+        probe.weight.value = along(&conv.weight.value, &d, 0.5);
+        let plus = loss(&mut probe, &input);
+        probe.weight.value = along(&conv.weight.value, &d, -0.5);
+        let minus = loss(&mut probe, &input);
+        let analytic = dot(&conv.weight.grad, &d);
+        assert!(((plus - minus) - analytic).abs() < 1e-3 * analytic.abs().max(1.0), "{h}x{w}x{c} d/d weight: {analytic} vs {}", plus - minus);
+    }
 }
 
 #[test]

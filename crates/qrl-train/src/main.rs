@@ -273,6 +273,13 @@ fn train(args: TrainArgs) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    // Output piped into `head` and the like ends the program quietly, as for other Unix tools,
+    // instead of panicking on the next print.
+    #[cfg(unix)]
+    // SAFETY: restoring a signal's default action at startup, before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Eval(args)) => eval::run(args),

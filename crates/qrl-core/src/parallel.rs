@@ -1,0 +1,55 @@
+//! Work spread over the cores, for the layers whose work splits into independent pieces (a conv
+//! layer's samples). One mechanism for every product: the pieces are handed out one at a time
+//! from a shared queue, so a core that is busy with something else simply takes fewer of them,
+//! and each piece is computed the same way whichever thread takes it, so results never depend on
+//! the number of threads. In the browser (no threads) the pieces run one after another.
+
+use std::sync::Mutex;
+
+/// How many threads work: `QRL_THREADS`, or one per core.
+pub fn threads() -> usize {
+    static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *THREADS.get_or_init(|| {
+        std::env::var("QRL_THREADS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .or_else(|| std::thread::available_parallelism().ok().map(|n| n.get()))
+            .unwrap_or(1)
+            .max(1)
+    })
+}
+
+/// Runs `work(item, scratch)` for every item, on up to `scratch.len()` threads, each with its own
+/// scratch space; `scratch` grows to [`threads`] entries on first use.
+pub fn for_each<I, S>(items: I, scratch: &mut Vec<S>, work: impl Fn(I::Item, &mut S) + Sync)
+where
+    I: ExactSizeIterator + Send,
+    I::Item: Send,
+    S: Default + Send,
+{
+    let threads = threads().min(items.len()).max(1);
+    if scratch.len() < threads {
+        scratch.resize_with(threads, S::default);
+    }
+    if threads == 1 {
+        let scratch = &mut scratch[0];
+        items.for_each(|item| work(item, scratch));
+        return;
+    }
+    let queue = Mutex::new(items);
+    let run = |scratch: &mut S| loop {
+        let next = queue.lock().unwrap_or_else(|poisoned| poisoned.into_inner()).next();
+        match next {
+            Some(item) => work(item, scratch),
+            None => break,
+        }
+    };
+    let run = &run;
+    std::thread::scope(|s| {
+        let (mine, others) = scratch[..threads].split_first_mut().expect("at least one thread");
+        for scratch in others {
+            s.spawn(move || run(scratch));
+        }
+        run(mine);
+    });
+}
