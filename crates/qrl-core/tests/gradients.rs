@@ -86,24 +86,32 @@ fn conv2d_forward_is_the_textbook_convolution() {
     assert_eq!(Conv2d::new("c", (11, 9, 3), 5, 3, 2, &mut rng).out_h, 5);
 }
 
-#[test]
-fn conv2d_backward_matches_finite_differences() {
-    let mut rng = Rng::seed(2);
-    let (h, w, c, out_c, k, s, batch) = (9, 8, 2, 3, 4, 2, 2);
-    let mut conv = Conv2d::new("c", (h, w, c), out_c, k, s, &mut rng);
-    let input = normals(&mut rng, batch * h * w * c);
-    let r = normals(&mut rng, batch * conv.output_len());
+/// A conv layer of the given geometry, a random input, and the gradients of the loss
+/// `<conv(input), r>` for a random `r`: (layer with its weight gradients, input, r, d/d input).
+fn conv_with_gradients(rng: &mut Rng, (h, w, c, out_c, k, s, batch): (usize, usize, usize, usize, usize, usize, usize)) -> (Conv2d, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut conv = Conv2d::new("c", (h, w, c), out_c, k, s, rng);
+    let input = normals(rng, batch * h * w * c);
+    let r = normals(rng, batch * conv.output_len());
     let mut out = Vec::new();
     conv.forward(ConvInput::Floats(&input), batch, &mut out);
     let mut grad_input = Vec::new();
     conv.backward(ConvInput::Floats(&input), &r, Some(&mut grad_input));
+    (conv, input, r, grad_input)
+}
+
+/// `<conv(input), r>`, the loss whose gradients `conv_with_gradients` takes.
+fn conv_loss(conv: &mut Conv2d, input: &[f32], r: &[f32]) -> f64 {
+    let mut out = Vec::new();
+    conv.forward(ConvInput::Floats(input), r.len() / conv.output_len(), &mut out);
+    dot(&out, r)
+}
+
+#[test]
+fn conv2d_backward_matches_finite_differences() {
+    let (conv, input, r, grad_input) = conv_with_gradients(&mut Rng::seed(2), (9, 8, 2, 3, 4, 2, 2));
     let (gw, gb) = (conv.weight.grad.clone(), conv.bias.grad.clone());
     // The layer is linear in each argument, so the differences are exact up to rounding.
-    let loss = |conv: &mut Conv2d, input: &[f32]| {
-        let mut out = Vec::new();
-        conv.forward(ConvInput::Floats(input), batch, &mut out);
-        dot(&out, &r)
-    };
+    let loss = |conv: &mut Conv2d, input: &[f32]| conv_loss(conv, input, &r);
     let mut probe = conv.clone();
     check_elementwise("d/d input", &mut input.clone(), &grad_input, 0.5, 1e-4, |x| loss(&mut probe, x));
     let mut weights = conv.weight.value.clone();
@@ -125,20 +133,10 @@ fn conv2d_backward_matches_finite_differences() {
 #[test]
 fn conv2d_backward_over_pieces_matches_directional_differences() {
     let mut rng = Rng::seed(4);
-    for (h, w, c, out_c, k, s, batch) in &CONV_GEOMETRIES[1..] {
-        let (h, w, c, out_c, k, s, batch) = (*h, *w, *c, *out_c, *k, *s, *batch);
-        let mut conv = Conv2d::new("c", (h, w, c), out_c, k, s, &mut rng);
-        let input = normals(&mut rng, batch * h * w * c);
-        let r = normals(&mut rng, batch * conv.output_len());
-        let mut out = Vec::new();
-        conv.forward(ConvInput::Floats(&input), batch, &mut out);
-        let mut grad_input = Vec::new();
-        conv.backward(ConvInput::Floats(&input), &r, Some(&mut grad_input));
-        let loss = |conv: &mut Conv2d, input: &[f32]| {
-            let mut out = Vec::new();
-            conv.forward(ConvInput::Floats(input), batch, &mut out);
-            dot(&out, &r)
-        };
+    for &geometry in &CONV_GEOMETRIES[1..] {
+        let (h, w, c) = (geometry.0, geometry.1, geometry.2);
+        let (conv, input, r, grad_input) = conv_with_gradients(&mut rng, geometry);
+        let loss = |conv: &mut Conv2d, input: &[f32]| conv_loss(conv, input, &r);
         let along = |values: &[f32], d: &[f32], t: f32| -> Vec<f32> { values.iter().zip(d).map(|(v, d)| v + t * d).collect() };
         let mut probe = conv.clone();
         let d = normals(&mut rng, input.len());
