@@ -165,8 +165,8 @@ pub mod avx512 {
         }
     }
 
-    /// A tile is `rows_per_tile(n)` rows by 16 x `vectors_per_tile(n)` columns: 28 of the 32
-    /// vector registers accumulate.
+    /// A tile is `rows_per_tile(n)` rows by 16 x `vectors_per_tile(n)` columns: up to 28 of the
+    /// 32 vector registers accumulate, the rest hold a row of `b` and a broadcast of `a`.
     fn vectors_per_tile(n: usize) -> usize {
         if n % 64 == 0 {
             4
