@@ -166,7 +166,7 @@ function drawQ(analysis, recorded) {
   const scale = Math.max(...q.map(Math.abs), ...recorded.q.map(Math.abs), 1e-6);
   q.forEach((value, a) => {
     const [label, bar, number, tags] = container.children[a].children;
-    label.textContent = names[a];
+    if (label.textContent !== names[a]) label.textContent = names[a];
     bar.firstChild.style.left = `${50 + Math.min(0, value / scale) * 50}%`;
     bar.firstChild.style.width = `${(Math.abs(value) / scale) * 50}%`;
     number.value = value.toFixed(5);
@@ -567,7 +567,7 @@ function saveUrl() {
     params.set("game", state.game);
     params.set("step", String(state.step));
     params.set("speed", String(state.speed));
-    params.set("open", [...document.querySelectorAll("details.panel")].filter((d) => d.open).map((d) => d.id.replace("panel-", "")).join(","));
+    params.set("open", Object.keys(panels).filter(isOpen).join(","));
     params.set("train", GROUPS.filter((g) => $(`ft-on-${g}`).checked).join(","));
     for (const g of GROUPS) params.set(`lr.${g}`, $(`ft-lr-${g}`).value);
     params.set("scale", $("ft-scale").value);
@@ -581,7 +581,7 @@ function restoreUrl() {
   const open = params.get("open");
   if (open !== null) {
     const ids = new Set(open.split(","));
-    for (const d of document.querySelectorAll("details.panel")) d.open = ids.has(d.id.replace("panel-", ""));
+    for (const [name, d] of Object.entries(panels)) d.open = ids.has(name);
   }
   const train = params.get("train");
   if (train !== null) for (const g of GROUPS) $(`ft-on-${g}`).checked = train.split(",").includes(g);

@@ -56,19 +56,12 @@ pub fn gemm(alpha: f32, a: Operand, b: Operand, beta: f32, c: &mut [f32]) {
     let (k2, n) = b.shape();
     assert_eq!(k, k2, "gemm: inner dimensions differ");
     assert_eq!(c.len(), m * n, "gemm: output has the wrong size");
+    // The kernel reads op(b) row by row, so a transposed right operand goes to matrixmultiply
+    // (the conv layers hand their input gradients W^T already transposed).
     #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-    if avx512::takes(m, k, n) {
-        // The kernel wants op(b) row by row; a transposed right operand is always a weight matrix
-        // here, small enough to transpose.
-        let transposed;
-        let b_rows = if b.transposed {
-            transposed = transpose(b.data, b.rows, b.cols);
-            &transposed[..]
-        } else {
-            b.data
-        };
+    if !b.transposed && avx512::takes(m, k, n) {
         let (rsa, csa) = a.strides();
-        avx512::gemm(avx512::Product { m, n, k, alpha, a: a.data, rsa, csa, b: b_rows, beta, c });
+        avx512::gemm(avx512::Product { m, n, k, alpha, a: a.data, rsa, csa, b: b.data, beta, c });
         return;
     }
     let ((rsa, csa), (rsb, csb)) = (a.strides(), b.strides());
@@ -247,8 +240,8 @@ mod tests {
     #[test]
     fn every_transpose_combination_matches_the_naive_product() {
         let mut rng = crate::rng::Rng::seed(1);
-        // The last six take the AVX-512 kernel where there is one: output widths of one, two,
-        // three and four vectors, tiles cut short, several blocks of the inner dimension.
+        // The last six take the AVX-512 kernel where there is one (with b as stored): output
+        // widths of one, two, three and four vectors, tiles cut short, several inner blocks.
         let shapes = [(2, 3, 4), (1, 16, 3), (37, 29, 41), (64, 576, 64), (1, 256, 32), (5, 140, 16), (29, 513, 48), (100, 300, 32), (300, 257, 64), (1030, 600, 96)];
         #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
         assert!(shapes[4..].iter().all(|&(m, k, n)| avx512::takes(m, k, n)));

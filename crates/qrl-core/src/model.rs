@@ -26,6 +26,11 @@ pub const OBS_LEN: usize = OBS_SIDE * OBS_SIDE * OBS_FRAMES;
 /// Width of the classical models' hidden layer.
 pub const HIDDEN: usize = 512;
 
+/// The greedy action of one row of Q-values, ties to the lowest index.
+pub fn greedy(q: &[f32]) -> usize {
+    q.iter().enumerate().fold(0, |best, (a, &v)| if v > q[best] { a } else { best })
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ModelKind {

@@ -65,6 +65,21 @@ pub struct RecordingInfo {
     pub episodes: Vec<EpisodeSummary>,
 }
 
+impl Section {
+    /// Its size in bytes, checking its dtype and that the size is representable.
+    fn byte_len(&self) -> Result<usize, RecordingError> {
+        let item = match self.dtype.as_str() {
+            "u8" => 1,
+            "u32" | "f32" => 4,
+            other => return Err(RecordingError::Damaged(format!("section {} has dtype {other}", self.name))),
+        };
+        self.shape
+            .iter()
+            .try_fold(item, |acc: usize, &d| acc.checked_mul(d))
+            .ok_or_else(|| RecordingError::Damaged(format!("section {} is impossibly large", self.name)))
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 struct RecordingHeader {
     version: u32,
@@ -210,23 +225,20 @@ impl Recording {
         let header: RecordingHeader = serde_json::from_slice(json).map_err(|e| RecordingError::Damaged(format!("header: {e}")))?;
         header.info.model.validate().map_err(|e| RecordingError::Damaged(e.to_string()))?;
         let mut r = Recording::empty(header.info.clone());
+        let lens = header.sections.iter().map(Section::byte_len).collect::<Result<Vec<_>, _>>()?;
         // Check the total size before copying anything, so that a cut file fails at once.
-        let mut total = 12 + header_len;
-        for section in &header.sections {
-            let item = if section.dtype == "u8" { 1 } else { 4 };
-            let len = section.shape.iter().try_fold(item, |acc: usize, &d| acc.checked_mul(d));
-            total = len.and_then(|len| total.checked_add(len)).ok_or_else(|| RecordingError::Damaged(format!("section {} is impossibly large", section.name)))?;
-        }
+        let total = lens
+            .iter()
+            .try_fold(12 + header_len, |total, &len| total.checked_add(len))
+            .ok_or_else(|| RecordingError::Damaged("its sections are impossibly large".into()))?;
         if bytes.len() < total {
             return Err(RecordingError::Truncated);
         }
         let mut at = 12 + header_len;
-        let mut take = |section: &Section, item: usize| -> Result<Vec<u8>, RecordingError> {
-            let len = section.shape.iter().try_fold(item, |acc, &d| acc.checked_mul(d)).ok_or_else(|| RecordingError::Damaged(format!("section {} is impossibly large", section.name)))?;
-            let end = at.checked_add(len).ok_or(RecordingError::Truncated)?;
-            let data = bytes.get(at..end).ok_or(RecordingError::Truncated)?.to_vec();
-            at = end;
-            Ok(data)
+        let mut take = |len: usize| {
+            let data = bytes[at..at + len].to_vec();
+            at += len;
+            data
         };
         let to_f32 = |b: Vec<u8>| b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect::<Vec<f32>>();
         let expected = ["frames", "obs_frame", "pooled", "episode_start", "action", "reward", "done", "q", "latent", "expectations"];
@@ -234,13 +246,8 @@ impl Recording {
         if names != expected {
             return Err(RecordingError::Damaged(format!("sections {names:?}, expected {expected:?}")));
         }
-        for section in &header.sections {
-            let item = match section.dtype.as_str() {
-                "u8" => 1,
-                "u32" | "f32" => 4,
-                other => return Err(RecordingError::Damaged(format!("section {} has dtype {other}", section.name))),
-            };
-            let data = take(section, item)?;
+        for (section, &len) in header.sections.iter().zip(&lens) {
+            let data = take(len);
             match section.name.as_str() {
                 "frames" => r.frames = data,
                 "obs_frame" => r.obs_frame = data.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),

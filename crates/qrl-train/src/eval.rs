@@ -4,7 +4,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use qrl_atari::{AtariEnv, Game, ACTIONS};
 use qrl_core::checkpoint;
-use qrl_core::model::{QNetwork, OBS_LEN};
+use qrl_core::model::{greedy, QNetwork, OBS_LEN};
 use qrl_core::observation::FrameStack;
 use qrl_core::rng::Rng;
 use serde_json::json;
@@ -36,11 +36,6 @@ pub fn read_checkpoint(path: &Path) -> Result<(QNetwork, checkpoint::CheckpointI
     let file = if path.is_dir() { path.join(crate::persist::MODEL_FILE) } else { path.to_path_buf() };
     let bytes = std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
     checkpoint::load(&bytes).with_context(|| format!("{}", file.display()))
-}
-
-/// The greedy action of `q`, ties to the lowest index.
-pub fn greedy(q: &[f32]) -> usize {
-    q.iter().enumerate().fold(0, |best, (a, &v)| if v > q[best] { a } else { best })
 }
 
 /// With probability `epsilon` a uniformly random action, otherwise None (act greedily): one

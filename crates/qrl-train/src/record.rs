@@ -1,11 +1,11 @@
 //! `train record`: play episodes with a checkpoint and write a recording for the playground.
 
-use crate::eval::{explore, greedy, open_player};
+use crate::eval::{explore, open_player};
 use anyhow::Result;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use qrl_atari::{AtariEnv, ACTION_NAMES};
-use qrl_core::model::OBS_LEN;
+use qrl_core::model::{greedy, OBS_LEN};
 use qrl_core::observation::FrameStack;
 use qrl_core::recording::{EpisodeSummary, Recording};
 use qrl_core::rng::Rng;

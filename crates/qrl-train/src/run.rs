@@ -15,7 +15,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use qrl_atari::{AtariEnv, EnvState};
 use qrl_core::checkpoint::{self, CheckpointInfo};
 use qrl_core::dqn::{Batch, Learner, ReplayMemory};
-use qrl_core::model::OBS_LEN;
+use qrl_core::model::{greedy, OBS_LEN};
 use qrl_core::observation::{FrameStack, FRAME_LEN};
 use qrl_core::rng::Rng;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -187,7 +187,7 @@ impl Run {
         }
         self.stack.observation(&mut self.observation);
         let q = self.learner.online.forward(&self.observation, 1)?;
-        Ok(crate::eval::greedy(q))
+        Ok(greedy(q))
     }
 
     /// Trains until `total_steps`, showing progress when `progress`.

@@ -129,9 +129,8 @@ impl Model {
     /// `{q, greedy, latent, expectations, bloch: [[x, y, z] per qubit]}`.
     pub fn analyze(&mut self, observation: &[u8]) -> Result<JsValue, JsError> {
         let q = self.forward(observation)?;
-        let greedy = q.iter().enumerate().fold(0, |best, (a, &v)| if v > q[best] { a } else { best });
         to_js(&Analysis {
-            greedy,
+            greedy: qrl_core::model::greedy(&q),
             q,
             latent: self.net.latent().to_vec(),
             expectations: self.expectations(),
