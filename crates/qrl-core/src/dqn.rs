@@ -368,7 +368,7 @@ impl Learner {
         if !loss.is_finite() {
             return Err(TrainError::NonFiniteLoss { update, loss });
         }
-        self.online.backward(&grad)?;
+        self.online.backward(&batch.observations, &grad)?;
         self.adam.update(self.online.params_mut());
         for p in self.online.params() {
             if let Some(index) = p.value.iter().position(|v| !v.is_finite()) {

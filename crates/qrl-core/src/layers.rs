@@ -215,12 +215,13 @@ impl Conv2d {
         assert_eq!(input.len(), batch * self.input_len(), "conv input has the wrong size");
         assert_eq!(grad_out.len(), batch * per_sample, "conv output gradient has the wrong size");
         let pieces = batch.div_ceil(piece);
-        let weights = self.weight.value.len();
+        // Each piece's dW then db, summed in piece order afterwards.
+        let partial_len = self.weight.value.len() + self.out_c;
         let mut partial_grads = std::mem::take(&mut self.partial_grads);
-        partial_grads.resize(pieces * weights, 0.0);
+        partial_grads.resize(pieces * partial_len, 0.0);
         let grad_input_pieces: Vec<Option<&mut [f32]>> = match grad_input {
             Some(g) => {
-                g.clear();
+                // Not zeroed here: each piece zeroes its own part, on its own thread.
                 g.resize(batch * self.input_len(), 0.0);
                 g.chunks_mut(piece * self.input_len()).map(Some).collect()
             }
@@ -228,32 +229,36 @@ impl Conv2d {
         };
         // The input gradient multiplies by W^T: transposed once here rather than in every piece.
         let weight_t = transpose(&self.weight.value, patch, self.out_c);
-        let items = partial_grads.chunks_mut(weights).zip(grad_out.chunks(piece * per_sample)).zip(grad_input_pieces).enumerate();
+        let items = partial_grads.chunks_mut(partial_len).zip(grad_out.chunks(piece * per_sample)).zip(grad_input_pieces).enumerate();
         let mut scratch = std::mem::take(&mut self.scratch);
         let this = &*self;
         crate::parallel::for_each(items, &mut scratch, |(i, ((partial, g), grad_input)), scratch| {
             let rows = g.len() / this.out_c;
             this.im2col(input, i * piece, rows / this.positions(), &mut scratch.cols);
+            let (grad_weight, grad_bias) = partial.split_at_mut(this.weight.value.len());
+            grad_bias.fill(0.0);
+            for row in g.chunks_exact(this.out_c) {
+                for (b, x) in grad_bias.iter_mut().zip(row) {
+                    *b += x;
+                }
+            }
             let g = Operand::new(g, rows, this.out_c);
-            gemm(1.0, Operand::new(&scratch.cols, rows, patch).t(), g, 0.0, partial);
+            gemm(1.0, Operand::new(&scratch.cols, rows, patch).t(), g, 0.0, grad_weight);
             if let Some(grad_input) = grad_input {
                 scratch.grad_cols.resize(rows * patch, 0.0);
                 gemm(1.0, g, Operand::new(&weight_t, this.out_c, patch), 0.0, &mut scratch.grad_cols);
+                grad_input.fill(0.0);
                 this.col2im(&scratch.grad_cols, grad_input);
             }
         });
         self.scratch = scratch;
-        for partial in partial_grads.chunks_exact(weights) {
-            for (w, p) in self.weight.grad.iter_mut().zip(partial) {
+        for partial in partial_grads.chunks_exact(partial_len) {
+            let grads = self.weight.grad.iter_mut().chain(self.bias.grad.iter_mut());
+            for (w, p) in grads.zip(partial) {
                 *w += p;
             }
         }
         self.partial_grads = partial_grads;
-        for row in grad_out.chunks_exact(self.out_c) {
-            for (b, x) in self.bias.grad.iter_mut().zip(row) {
-                *b += x;
-            }
-        }
     }
 }
 

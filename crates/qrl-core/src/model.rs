@@ -118,6 +118,14 @@ enum Head {
     Mnih { hidden: Linear, post: Linear },
 }
 
+fn check_observations(observations: &[u8], batch: usize) -> Result<(), ModelError> {
+    if observations.len() == batch * OBS_LEN {
+        Ok(())
+    } else {
+        Err(ModelError::Observation { expected: batch * OBS_LEN, got: observations.len(), batch })
+    }
+}
+
 /// A Q-network with its activations of the last forward pass (what backward and the playground read).
 #[derive(Debug, Clone)]
 pub struct QNetwork {
@@ -127,8 +135,6 @@ pub struct QNetwork {
     conv3: Conv2d,
     head: Head,
     batch: usize,
-    /// The last forward pass's observations, which conv1's backward reads again.
-    observations: Vec<u8>,
     a1: Vec<f32>,
     a2: Vec<f32>,
     a3: Vec<f32>,
@@ -177,7 +183,6 @@ impl QNetwork {
             conv3,
             head,
             batch: 0,
-            observations: Vec::new(),
             a1: Vec::new(),
             a2: Vec::new(),
             a3: Vec::new(),
@@ -198,12 +203,8 @@ impl QNetwork {
 
     /// Q-values `[batch, actions]` of a batch of observations `[batch, 84, 84, 4]`.
     pub fn forward(&mut self, observations: &[u8], batch: usize) -> Result<&[f32], ModelError> {
-        if observations.len() != batch * OBS_LEN {
-            return Err(ModelError::Observation { expected: batch * OBS_LEN, got: observations.len(), batch });
-        }
+        check_observations(observations, batch)?;
         self.batch = batch;
-        self.observations.clear();
-        self.observations.extend_from_slice(observations);
         self.conv1.forward(ConvInput::Bytes(observations, 1.0 / 255.0), batch, &mut self.a1);
         relu_forward(&mut self.a1);
         self.conv2.forward(ConvInput::Floats(&self.a1), batch, &mut self.a2);
@@ -287,8 +288,10 @@ impl QNetwork {
     }
 
     /// Accumulates dLoss/d parameter into every `Param::grad`, given dLoss/dQ (`[batch, actions]`)
-    /// for the batch of the last forward pass.
-    pub fn backward(&mut self, grad_q: &[f32]) -> Result<(), ModelError> {
+    /// for the batch of the last forward pass and its `observations` again (conv1's weight
+    /// gradient reads them; the caller has them, so the network keeps no copy).
+    pub fn backward(&mut self, observations: &[u8], grad_q: &[f32]) -> Result<(), ModelError> {
+        check_observations(observations, self.batch)?;
         let tanh = self.config.latent_activation == LatentActivation::TanhPi;
         match &mut self.head {
             Head::Hybrid { pre, pqc, post } => {
@@ -319,7 +322,7 @@ impl QNetwork {
         relu_backward(&self.a2, &mut self.g2);
         self.conv2.backward(ConvInput::Floats(&self.a1), &self.g2, Some(&mut self.g1));
         relu_backward(&self.a1, &mut self.g1);
-        self.conv1.backward(ConvInput::Bytes(&self.observations, 1.0 / 255.0), &self.g1, None);
+        self.conv1.backward(ConvInput::Bytes(observations, 1.0 / 255.0), &self.g1, None);
         Ok(())
     }
 

@@ -7,12 +7,12 @@ pub const STACK: usize = 4;
 
 /// Writes `frames` (oldest first, each `frame_len` bytes) interleaved as `[pixel][frame]`.
 pub fn interleave(frames: [&[u8]; STACK], out: &mut [u8]) {
-    let frame_len = frames[0].len();
-    debug_assert_eq!(out.len(), frame_len * STACK);
-    for (k, frame) in frames.iter().enumerate() {
-        for (pixel, &v) in frame.iter().enumerate() {
-            out[pixel * STACK + k] = v;
-        }
+    let [a, b, c, d] = frames;
+    debug_assert_eq!(out.len(), a.len() * STACK);
+    // One pixel's four bytes at a time: a single pass over `out` the compiler vectorises (the
+    // replay memory builds 128 of these per update).
+    for ((((pixel, &a), &b), &c), &d) in out.chunks_exact_mut(STACK).zip(a).zip(b).zip(c).zip(d) {
+        pixel.copy_from_slice(&[a, b, c, d]);
     }
 }
 

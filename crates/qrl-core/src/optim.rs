@@ -98,20 +98,29 @@ impl Adam {
         let t = self.step as i32;
         let correction = (1.0 - beta2.powi(t)).sqrt() / (1.0 - beta1.powi(t));
         let (b1, b2, eps) = ((1.0 - beta1) as f32, (1.0 - beta2) as f32, epsilon as f32);
+        // Every weight is updated alone, so the work splits into chunks that run on all cores.
+        let mut chunks = Vec::new();
         for ((p, m), v) in params.into_iter().zip(&mut self.m).zip(&mut self.v) {
             let rate = self.rates.get(p.group()).unwrap_or_else(|| panic!("no learning rate for {}", p.name));
             if rate == 0.0 {
                 continue;
             }
             let alpha = (rate * correction) as f32;
-            for (((w, &g), m), v) in p.value.iter_mut().zip(&p.grad).zip(m.iter_mut()).zip(v.iter_mut()) {
+            let parts = p.value.chunks_mut(CHUNK).zip(p.grad.chunks(CHUNK)).zip(m.chunks_mut(CHUNK)).zip(v.chunks_mut(CHUNK));
+            chunks.extend(parts.map(|(((w, g), m), v)| (alpha, w, g, m, v)));
+        }
+        crate::parallel::for_each(chunks.into_iter(), &mut Vec::<()>::new(), |(alpha, w, g, m, v), _| {
+            for (((w, &g), m), v) in w.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
                 *m += (g - *m) * b1;
                 *v += (g * g - *v) * b2;
                 *w -= alpha * *m / (v.sqrt() + eps);
             }
-        }
+        });
     }
 }
+
+/// Weights per piece of Adam's work.
+const CHUNK: usize = 16 * 1024;
 
 #[cfg(test)]
 mod tests {
@@ -157,6 +166,24 @@ mod tests {
         adam.update(vec![&mut p]);
         for (w, g) in p.value.iter().zip(&p.grad) {
             assert!((w + 2.5e-4 * g.signum()).abs() < 1e-7, "{w}");
+        }
+    }
+
+    #[test]
+    fn a_parameter_of_several_chunks_moves_every_weight_as_a_single_one_would() {
+        let len = 2 * CHUNK + 5;
+        let mut big = Param::zeros("conv2.weight".into(), vec![len]);
+        big.value = (0..len).map(|i| (i % 7) as f32 - 3.0).collect();
+        big.grad = (0..len).map(|i| ((i * 13) % 11) as f32 - 5.0).collect();
+        let mut adam = Adam::new(&[&big], LearningRates::uniform(0.01), AdamConfig::default());
+        let before = big.clone();
+        adam.update(vec![&mut big]);
+        for i in [0, CHUNK - 1, CHUNK, 2 * CHUNK, len - 1] {
+            let mut one = param("conv2", before.value[i], before.grad[i]);
+            let mut single = Adam::new(&[&one], LearningRates::uniform(0.01), AdamConfig::default());
+            single.update(vec![&mut one]);
+            assert_eq!(big.value[i], one.value[0], "weight {i}");
+            assert_eq!((adam.m[0][i], adam.v[0][i]), (single.m[0][0], single.v[0][0]), "moments of weight {i}");
         }
     }
 }

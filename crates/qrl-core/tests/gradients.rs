@@ -3,7 +3,7 @@
 
 use qrl_core::circuit::Circuit;
 use qrl_core::layers::{relu_backward, relu_forward, tanh_pi_backward, tanh_pi_forward, CircuitGradient, Conv2d, ConvInput, Linear, PqcLayer};
-use qrl_core::model::{LatentActivation, ModelConfig, QNetwork, OBS_LEN};
+use qrl_core::model::{LatentActivation, ModelConfig, ModelError, QNetwork, OBS_LEN};
 use qrl_core::rng::Rng;
 
 fn normals(rng: &mut Rng, n: usize) -> Vec<f32> {
@@ -250,7 +250,9 @@ fn check_model_direction(config: ModelConfig, groups: &[&str], tolerance: f64) {
     let r = normals(&mut rng, batch * config.actions);
     net.zero_grad();
     net.forward(&obs, batch).unwrap();
-    net.backward(&r).unwrap();
+    let other_batch = net.backward(&obs[..OBS_LEN], &r);
+    assert!(matches!(other_batch, Err(ModelError::Observation { expected, got, batch: 2 }) if expected == 2 * OBS_LEN && got == OBS_LEN), "{other_batch:?}");
+    net.backward(&obs, &r).unwrap();
     let selected: Vec<usize> = (0..net.params().len()).filter(|&i| groups.contains(&net.params()[i].group())).collect();
     assert!(!selected.is_empty());
     // Along the gradient itself the change of the loss is largest, so f32 rounding in the forward
