@@ -2,6 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
 use qrl_atari::{AtariEnv, Game, ACTIONS};
 use qrl_core::checkpoint;
 use qrl_core::model::{greedy, QNetwork, OBS_LEN};
@@ -17,8 +18,10 @@ pub struct EvalArgs {
     checkpoint: PathBuf,
     #[arg(long, default_value_t = 10)]
     episodes: usize,
-    /// Probability of a random action (0: greedy; the paper's training policy ends at 0.01)
-    #[arg(long, default_value_t = 0.0)]
+    /// Probability of a random action. The default is the paper's final training policy, under
+    /// which it reports its returns; with 0 every episode is the same game (the emulator has no
+    /// randomness without sticky actions), and a greedy agent can rally until the cut
+    #[arg(long, default_value_t = POLICY_EPSILON)]
     epsilon: f64,
     /// Seeds the emulator and the random actions
     #[arg(long, default_value_t = 0)]
@@ -30,6 +33,9 @@ pub struct EvalArgs {
     #[arg(long)]
     json: bool,
 }
+
+/// Epsilon of the paper's policy at the end of training (SPEC.md, "DQN").
+pub const POLICY_EPSILON: f64 = 0.01;
 
 /// Reads a model file, or the model file of a checkpoint folder.
 pub fn read_checkpoint(path: &Path) -> Result<(QNetwork, checkpoint::CheckpointInfo)> {
@@ -60,6 +66,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let mut rng = Rng::stream(args.seed, "eval");
     let mut observation = vec![0u8; OBS_LEN];
     let (mut returns, mut lengths) = (Vec::new(), Vec::new());
+    let bar = ProgressBar::new(args.episodes as u64);
+    bar.set_style(ProgressStyle::with_template("episode {pos}/{len}  {msg}").expect("a valid template"));
     for episode in 1..=args.episodes {
         let mut stack = FrameStack::new(env.reset());
         let (mut total, mut steps) = (0.0f64, 0u64);
@@ -75,16 +83,23 @@ pub fn run(args: EvalArgs) -> Result<()> {
             stack.push(env.frame());
             total += step.reward as f64;
             steps += 1;
+            if steps % 256 == 0 {
+                bar.set_message(format!("{steps} steps, return {total}"));
+            }
             if step.done || steps >= args.max_steps {
                 break;
             }
         }
+        bar.inc(1);
         if !args.json {
-            println!("episode {episode}: return {total} ({steps} steps)");
+            let cut = if steps >= args.max_steps { ", cut" } else { "" };
+            bar.println(format!("episode {episode}: return {total} ({steps} steps{cut})"));
         }
         returns.push(total);
         lengths.push(steps);
     }
+    bar.finish_and_clear();
+    let cut = lengths.iter().filter(|&&l| l >= args.max_steps).count();
     let n = returns.len().max(1) as f64;
     let mean = returns.iter().sum::<f64>() / n;
     let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
@@ -94,10 +109,17 @@ pub fn run(args: EvalArgs) -> Result<()> {
         let value = json!({
             "game": game.name(), "checkpoint_step": info.step, "epsilon": args.epsilon,
             "returns": returns, "lengths": lengths, "mean": mean, "std": std, "min": min, "max": max,
+            "cut": cut, "max_steps": args.max_steps,
         });
         println!("{value}");
     } else {
-        println!("{} episodes of {game} (checkpoint at step {}, epsilon {}): mean {mean:.2}, std {std:.2}, min {min}, max {max}", returns.len(), info.step, args.epsilon);
+        let cut = if cut > 0 { format!(" ({cut} cut at {} steps)", args.max_steps) } else { String::new() };
+        println!(
+            "{} episodes of {game} (checkpoint at step {}, epsilon {}): mean {mean:.2}, std {std:.2}, min {min}, max {max}{cut}",
+            returns.len(),
+            info.step,
+            args.epsilon
+        );
     }
     Ok(())
 }

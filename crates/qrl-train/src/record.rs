@@ -22,8 +22,8 @@ pub struct RecordArgs {
     /// The recording file to write (gzip-compressed, see qrl-core's recording module)
     #[arg(long)]
     out: PathBuf,
-    /// Probability of a random action (0: greedy; 0.01: the paper's final training policy)
-    #[arg(long, default_value_t = 0.0)]
+    /// Probability of a random action (the default: the paper's final training policy; 0: greedy)
+    #[arg(long, default_value_t = crate::eval::POLICY_EPSILON)]
     epsilon: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,

@@ -81,6 +81,12 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     for key in ["mean", "std", "min", "max"] {
         assert!(value[key].is_number(), "{key}");
     }
+    // Greedy, the emulator without sticky actions plays the same game every time; the cut is counted.
+    let greedy = ok(train(&["eval", "--checkpoint", whole.join("checkpoints/latest").to_str().unwrap(), "--episodes", "2", "--epsilon", "0", "--max-steps", "200", "--json"]));
+    let value: serde_json::Value = serde_json::from_str(&greedy).unwrap();
+    assert_eq!(value["lengths"], serde_json::json!([200, 200]), "{greedy}");
+    assert_eq!(value["returns"][0], value["returns"][1], "{greedy}");
+    assert_eq!((value["cut"].as_u64(), value["max_steps"].as_u64()), (Some(2), Some(200)), "{greedy}");
 }
 
 #[test]
