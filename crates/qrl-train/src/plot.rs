@@ -61,10 +61,12 @@ fn rolling(episodes: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// The latest value of a step-sorted curve at `step` (None before its first point).
+/// The latest value of a step-sorted curve at `step`: None before its first point and after its
+/// last, so that runs are averaged only where all of them have data.
 fn at(curve: &[(f64, f64)], step: f64) -> Option<f64> {
     let i = curve.partition_point(|p| p.0 <= step);
-    (i > 0).then(|| curve[i - 1].1)
+    let ended = curve.last().is_none_or(|last| step > last.0);
+    (i > 0 && !ended).then(|| curve[i - 1].1)
 }
 
 pub fn run(args: PlotArgs) -> Result<()> {
@@ -115,7 +117,11 @@ pub fn run(args: PlotArgs) -> Result<()> {
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
             continue;
         }
-        // Several runs: mean and standard deviation of their rolling means on a common grid.
+        // Several runs: each run's rolling mean faintly, then the mean and standard deviation of
+        // them on a common grid, as far as the shortest run.
+        for m in &means {
+            chart.draw_series(LineSeries::new(m.iter().copied(), color.mix(0.35).stroke_width(1)))?;
+        }
         let grid: Vec<f64> = (0..=300).map(|i| max_step * i as f64 / 300.0).collect();
         let mut band = Vec::new();
         for &step in &grid {
@@ -151,6 +157,7 @@ mod tests {
         let curve = rolling(&episodes, 10);
         assert_eq!(at(&curve, 50.0), None);
         assert_eq!(at(&curve, 250.0), Some(-20.0));
-        assert_eq!(at(&curve, 1e9), Some(-19.0));
+        assert_eq!(at(&curve, 300.0), Some(-19.0));
+        assert_eq!(at(&curve, 301.0), None, "past the run's last episode");
     }
 }
