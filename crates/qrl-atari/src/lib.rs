@@ -14,6 +14,7 @@
 //! Rewards are the raw game score; the reward scale is applied by the learner.
 
 use qrl_core::preprocess::{FramePreprocessor, SCREEN_HEIGHT, SCREEN_LEN, SCREEN_WIDTH};
+use qrl_core::recording::Screens;
 use serde::{Deserialize, Serialize};
 use std::ffi::CString;
 use std::fmt;
@@ -104,7 +105,7 @@ pub struct AtariEnv {
     fresh: bool,
     /// When recording: every screen since recording began, and the index of the screen that
     /// made the agent's current frame.
-    recorded: Option<Vec<u8>>,
+    recorded: Option<Screens>,
     agent_screen: usize,
 }
 
@@ -155,19 +156,21 @@ impl AtariEnv {
             ale_sys::getScreen(self.ale, self.screen.as_mut_ptr());
         }
         if let Some(recorded) = &mut self.recorded {
-            recorded.extend_from_slice(&self.screen);
+            recorded.push(&self.screen);
         }
     }
 
     /// Starts keeping every emulator screen (from the current one on), for recordings.
     pub fn start_recording(&mut self) {
-        self.recorded = Some(self.screen.clone());
+        let mut screens = Screens::default();
+        screens.push(&self.screen);
+        self.recorded = Some(screens);
         self.agent_screen = 0;
     }
 
-    /// The screens kept since `start_recording`, 210x160 palette indices each.
-    pub fn recorded_screens(&self) -> &[u8] {
-        self.recorded.as_deref().unwrap_or_default()
+    /// The screens kept since `start_recording`, and stops keeping them.
+    pub fn take_recorded_screens(&mut self) -> Screens {
+        self.recorded.take().unwrap_or_default()
     }
 
     /// Index, among the recorded screens, of the newest screen of the agent's current frame.
@@ -176,7 +179,7 @@ impl AtariEnv {
     }
 
     fn recorded_count(&self) -> usize {
-        self.recorded.as_ref().map_or(0, |r| r.len() / SCREEN_LEN)
+        self.recorded.as_ref().map_or(0, Screens::len)
     }
 
     fn lives_now(&self) -> i32 {

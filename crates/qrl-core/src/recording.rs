@@ -3,7 +3,7 @@
 //! qubit expectations), so that the page can replay a game and check its own computation.
 //!
 //! A recording file is this payload compressed with gzip (which browsers decode natively with
-//! `DecompressionStream`). The payload, version 1:
+//! `DecompressionStream`). The payload, version 2:
 //!
 //! ```text
 //! "QRLREC01"                      8 bytes
@@ -12,18 +12,23 @@
 //! sections                        back to back, in the order and sizes the header lists
 //! ```
 //!
-//! | section         | type | shape                 | meaning |
-//! |-----------------|------|-----------------------|---------|
-//! | `frames`        | u8   | [frames, 210, 160]    | every emulator screen, palette indices, in order |
-//! | `obs_frame`     | u32  | [steps]               | the frame whose screen is the newest in step t's observation |
-//! | `pooled`        | u8   | [steps]               | 1: that screen is max-pooled with the frame before it; 0 at a reset |
-//! | `episode_start` | u8   | [steps]               | 1: step t is the first of an episode |
-//! | `action`        | u8   | [steps]               | the action taken (index into `actions`) |
-//! | `reward`        | f32  | [steps]               | the raw reward of the step |
-//! | `done`          | u8   | [steps]               | 1: the step ended the episode |
-//! | `q`             | f32  | [steps, actions]      | Q-values the native model computed on step t's observation |
-//! | `latent`        | f32  | [steps, n*L]          | its latent features (empty for `mnih`) |
-//! | `expectations`  | f32  | [steps, n]            | its qubit expectations <Z_i> (hybrid only) |
+//! | section          | type | shape                 | meaning |
+//! |------------------|------|-----------------------|---------|
+//! | `screen_runs`    | u8   | [bytes]               | every emulator screen in order, run-length encoded (see [`Screens`]) |
+//! | `screen_lengths` | u32  | [frames]              | the bytes of `screen_runs` each screen takes |
+//! | `obs_frame`      | u32  | [steps]               | the frame whose screen is the newest in step t's observation |
+//! | `pooled`         | u8   | [steps]               | 1: that screen is max-pooled with the frame before it; 0 at a reset |
+//! | `episode_start`  | u8   | [steps]               | 1: step t is the first of an episode |
+//! | `action`         | u8   | [steps]               | the action taken (index into `actions`) |
+//! | `reward`         | f32  | [steps]               | the raw reward of the step |
+//! | `done`           | u8   | [steps]               | 1: the step ended the episode |
+//! | `q`              | f32  | [steps, actions]      | Q-values the native model computed on step t's observation |
+//! | `latent`         | f32  | [steps, n*L]          | its latent features (empty for `mnih`) |
+//! | `expectations`   | f32  | [steps, n]            | its qubit expectations <Z_i> (hybrid only) |
+//!
+//! Version 1, still read, stored the screens raw: one section `frames`, u8 [frames, 210, 160],
+//! in place of the first two. Raw, a well-played game of Pong is over a gigabyte (four screens
+//! of 33,600 bytes a step); encoded, it is a few tens of megabytes, in the browser too.
 //!
 //! Step t's observation is rebuilt from the frames exactly as the environment built it: each of
 //! its four places is the preprocessed frame of one step, the newest last, repeating the
@@ -35,7 +40,7 @@ use crate::preprocess::{FramePreprocessor, SCREEN_LEN};
 use serde::{Deserialize, Serialize};
 
 const MAGIC: &[u8; 8] = b"QRLREC01";
-pub const RECORDING_VERSION: u32 = 1;
+pub const RECORDING_VERSION: u32 = 2;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeSummary {
@@ -63,6 +68,107 @@ pub struct RecordingInfo {
     pub seed: u64,
     pub action_names: Vec<String>,
     pub episodes: Vec<EpisodeSummary>,
+}
+
+/// Emulator screens, each run-length encoded on its own as (count 1..=255, palette index) byte
+/// pairs: a screen of Pong takes about 600 bytes instead of 33,600, and any one decodes without
+/// the others.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Screens {
+    runs: Vec<u8>,
+    /// Where each screen's runs end in `runs`.
+    ends: Vec<usize>,
+}
+
+impl Screens {
+    /// Appends one 210x160 screen of palette indices.
+    pub fn push(&mut self, screen: &[u8]) {
+        assert_eq!(screen.len(), SCREEN_LEN, "a screen is 210x160 palette indices");
+        let mut rest = screen;
+        while let [value, ..] = *rest {
+            let run = rest.iter().take(255).take_while(|&&p| p == value).count();
+            self.runs.extend_from_slice(&[run as u8, value]);
+            rest = &rest[run..];
+        }
+        self.ends.push(self.runs.len());
+    }
+
+    pub fn len(&self) -> usize {
+        self.ends.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ends.is_empty()
+    }
+
+    fn runs_of(&self, index: usize) -> &[u8] {
+        let start = if index == 0 { 0 } else { self.ends[index - 1] };
+        &self.runs[start..self.ends[index]]
+    }
+
+    /// Writes screen `index` into `out` (`SCREEN_LEN` bytes).
+    pub fn decode(&self, index: usize, out: &mut [u8]) {
+        let mut at = 0;
+        for pair in self.runs_of(index).chunks_exact(2) {
+            let run = pair[0] as usize;
+            out[at..at + run].fill(pair[1]);
+            at += run;
+        }
+        debug_assert_eq!(at, SCREEN_LEN, "checked when the screens were read");
+    }
+
+    /// Screen `index`, decoded.
+    pub fn screen(&self, index: usize) -> Vec<u8> {
+        let mut out = vec![0u8; SCREEN_LEN];
+        self.decode(index, &mut out);
+        out
+    }
+
+    /// Screens from their encoded parts, checking that each decodes to one screen of NTSC colours.
+    fn from_parts(runs: Vec<u8>, lengths: &[u32]) -> Result<Self, RecordingError> {
+        let damaged = |what: String| Err(RecordingError::Damaged(what));
+        let mut ends = Vec::with_capacity(lengths.len());
+        let mut end = 0usize;
+        for &length in lengths {
+            end = end.saturating_add(length as usize);
+            ends.push(end);
+        }
+        if end != runs.len() {
+            return damaged(format!("its screens take {end} bytes of runs, the section holds {}", runs.len()));
+        }
+        let screens = Self { runs, ends };
+        for index in 0..screens.len() {
+            let runs = screens.runs_of(index);
+            if runs.len() % 2 != 0 || runs.chunks_exact(2).any(|pair| pair[0] == 0) {
+                return damaged(format!("screen {index} is not a list of runs"));
+            }
+            let pixels: usize = runs.chunks_exact(2).map(|pair| pair[0] as usize).sum();
+            if pixels != SCREEN_LEN {
+                return damaged(format!("screen {index} has {pixels} pixels, not {SCREEN_LEN}"));
+            }
+            if runs.chunks_exact(2).any(|pair| pair[1] % 2 == 1) {
+                return damaged(format!("screen {index} holds a palette index no NTSC screen uses"));
+            }
+        }
+        Ok(screens)
+    }
+
+    /// Screens stored raw, back to back (version 1 recordings).
+    fn from_raw(frames: &[u8]) -> Result<Self, RecordingError> {
+        if frames.len() % SCREEN_LEN != 0 {
+            return Err(RecordingError::Damaged("its frames are not whole screens".into()));
+        }
+        if frames.iter().any(|&i| i % 2 == 1) {
+            return Err(RecordingError::Damaged("a frame holds a palette index no NTSC screen uses".into()));
+        }
+        let mut screens = Self::default();
+        frames.chunks_exact(SCREEN_LEN).for_each(|screen| screens.push(screen));
+        Ok(screens)
+    }
+
+    fn lengths(&self) -> Vec<u32> {
+        (0..self.len()).map(|index| self.runs_of(index).len() as u32).collect()
+    }
 }
 
 impl Section {
@@ -104,7 +210,7 @@ pub enum RecordingError {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Recording {
     pub info: RecordingInfo,
-    pub frames: Vec<u8>,
+    pub screens: Screens,
     pub obs_frame: Vec<u32>,
     pub pooled: Vec<bool>,
     pub episode_start: Vec<bool>,
@@ -120,6 +226,9 @@ fn bools(v: &[bool]) -> Vec<u8> {
     v.iter().map(|&b| b as u8).collect()
 }
 fn f32s(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+fn u32s(v: &[u32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
@@ -141,7 +250,7 @@ impl Recording {
     fn empty(info: RecordingInfo) -> Self {
         Self {
             info,
-            frames: Vec::new(),
+            screens: Screens::default(),
             obs_frame: Vec::new(),
             pooled: Vec::new(),
             episode_start: Vec::new(),
@@ -158,22 +267,23 @@ impl Recording {
         self.action.len()
     }
     pub fn frame_count(&self) -> usize {
-        self.frames.len() / SCREEN_LEN
+        self.screens.len()
     }
     pub fn actions(&self) -> usize {
         self.info.action_names.len()
     }
     /// The palette-index screen of frame `index`.
-    pub fn screen(&self, index: usize) -> &[u8] {
-        &self.frames[index * SCREEN_LEN..(index + 1) * SCREEN_LEN]
+    pub fn screen(&self, index: usize) -> Vec<u8> {
+        self.screens.screen(index)
     }
 
     fn sections(&self) -> Vec<(Section, Vec<u8>)> {
         let (s, a) = (self.steps(), self.actions());
         let section = |name: &str, dtype: &str, shape: Vec<usize>| Section { name: name.into(), dtype: dtype.into(), shape };
         vec![
-            (section("frames", "u8", vec![self.frame_count(), 210, 160]), self.frames.clone()),
-            (section("obs_frame", "u32", vec![s]), self.obs_frame.iter().flat_map(|x| x.to_le_bytes()).collect()),
+            (section("screen_runs", "u8", vec![self.screens.runs.len()]), self.screens.runs.clone()),
+            (section("screen_lengths", "u32", vec![self.frame_count()]), u32s(&self.screens.lengths())),
+            (section("obs_frame", "u32", vec![s]), u32s(&self.obs_frame)),
             (section("pooled", "u8", vec![s]), bools(&self.pooled)),
             (section("episode_start", "u8", vec![s]), bools(&self.episode_start)),
             (section("action", "u8", vec![s]), self.action.clone()),
@@ -241,16 +351,22 @@ impl Recording {
             data
         };
         let to_f32 = |b: Vec<u8>| b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect::<Vec<f32>>();
-        let expected = ["frames", "obs_frame", "pooled", "episode_start", "action", "reward", "done", "q", "latent", "expectations"];
+        let to_u32 = |b: Vec<u8>| b.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect::<Vec<u32>>();
+        let screen_sections: &[&str] = if version < 2 { &["frames"] } else { &["screen_runs", "screen_lengths"] };
+        let step_sections = ["obs_frame", "pooled", "episode_start", "action", "reward", "done", "q", "latent", "expectations"];
+        let expected: Vec<&str> = screen_sections.iter().copied().chain(step_sections).collect();
         let names: Vec<&str> = header.sections.iter().map(|s| s.name.as_str()).collect();
         if names != expected {
             return Err(RecordingError::Damaged(format!("sections {names:?}, expected {expected:?}")));
         }
+        let mut screen_runs = Vec::new();
         for (section, &len) in header.sections.iter().zip(&lens) {
             let data = take(len);
             match section.name.as_str() {
-                "frames" => r.frames = data,
-                "obs_frame" => r.obs_frame = data.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+                "frames" => r.screens = Screens::from_raw(&data)?,
+                "screen_runs" => screen_runs = data,
+                "screen_lengths" => r.screens = Screens::from_parts(std::mem::take(&mut screen_runs), &to_u32(data))?,
+                "obs_frame" => r.obs_frame = to_u32(data),
                 "pooled" => r.pooled = data.iter().map(|&b| b != 0).collect(),
                 "episode_start" => r.episode_start = data.iter().map(|&b| b != 0).collect(),
                 "action" => r.action = data,
@@ -273,7 +389,7 @@ impl Recording {
             return damaged("it holds no steps".into());
         }
         let lens = [self.obs_frame.len(), self.pooled.len(), self.episode_start.len(), self.reward.len(), self.done.len()];
-        if lens.iter().any(|&l| l != s) || self.q.len() != s * self.actions() || self.frames.len() % SCREEN_LEN != 0 {
+        if lens.iter().any(|&l| l != s) || self.q.len() != s * self.actions() {
             return damaged("its sections disagree on the number of steps".into());
         }
         if self.actions() != self.info.model.actions {
@@ -292,9 +408,6 @@ impl Recording {
         if !self.episode_start[0] {
             return damaged("it does not begin with an episode".into());
         }
-        if self.frames.iter().any(|&i| i % 2 == 1) {
-            return damaged("a frame holds a palette index no NTSC screen uses".into());
-        }
         Ok(())
     }
 
@@ -302,7 +415,7 @@ impl Recording {
     pub fn step_frame(&self, t: usize, pre: &mut FramePreprocessor, out: &mut [u8]) {
         let f = self.obs_frame[t] as usize;
         let previous = if self.pooled[t] { f - 1 } else { f };
-        pre.frame(self.screen(previous), self.screen(f), out);
+        pre.frame(&self.screen(previous), &self.screen(f), out);
     }
 
     /// The steps whose frames make step t's observation, oldest first.
@@ -366,4 +479,43 @@ impl Recording {
 pub struct FrameCache {
     pre: FramePreprocessor,
     frames: Vec<Option<Vec<u8>>>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn screens_are_runs_of_at_most_255_by_hand() {
+        let mut screen = vec![0u8; SCREEN_LEN];
+        // A uniform screen is 33,600 = 131 * 255 + 195 pixels: 132 runs. Then one of value 4 and
+        // three pixels of 6 in the middle of the first row split its first run into four.
+        let mut screens = Screens::default();
+        screens.push(&screen);
+        screen[10] = 4;
+        screen[11..14].fill(6);
+        screens.push(&screen);
+        assert_eq!(screens.len(), 2);
+        assert_eq!(screens.lengths(), vec![2 * 132, 2 * 135]);
+        assert_eq!(&screens.runs_of(1)[..8], &[10, 0, 1, 4, 3, 6, 255, 0]);
+        assert_eq!(screens.screen(0), vec![0u8; SCREEN_LEN]);
+        assert_eq!(screens.screen(1), screen);
+        let again = Screens::from_parts(screens.runs.clone(), &screens.lengths()).unwrap();
+        assert_eq!(again, screens);
+    }
+
+    #[test]
+    fn runs_that_do_not_make_one_ntsc_screen_are_named() {
+        let mut screens = Screens::default();
+        screens.push(&vec![2u8; SCREEN_LEN]);
+        let (runs, lengths) = (screens.runs.clone(), screens.lengths());
+        let message = |runs: Vec<u8>, lengths: &[u32]| Screens::from_parts(runs, lengths).unwrap_err().to_string();
+        assert!(message(runs[..runs.len() - 2].to_vec(), &lengths).contains("the section holds"));
+        let short = [&runs[..runs.len() - 2], &[1, 2]].concat();
+        assert!(message(short, &lengths).contains("screen 0 has 33406 pixels"));
+        let zero = [&runs[..runs.len() - 2], &[0, 2]].concat();
+        assert!(message(zero, &lengths).contains("not a list of runs"));
+        let odd = [&runs[..runs.len() - 2], &[195, 3]].concat();
+        assert!(message(odd, &lengths).contains("palette index"));
+    }
 }

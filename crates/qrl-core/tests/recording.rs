@@ -53,3 +53,32 @@ fn bit_flips_and_foreign_or_future_files_are_named() {
     odd[12 + header_len] = 3;
     assert!(Recording::parse(&odd).unwrap_err().to_string().contains("palette index"));
 }
+
+#[test]
+fn a_version_1_recording_reads_into_version_2_and_plays_the_same() {
+    let bytes = seed("breakout-2-steps.bin");
+    let header_len = u32::from_le_bytes(bytes[8..12].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[12..12 + header_len]).unwrap();
+    assert_eq!(header["version"], 1, "the seed is of the raw-frames format");
+    let old = Recording::parse(&bytes).unwrap();
+    let new_bytes = old.to_bytes();
+    let new_header_len = u32::from_le_bytes(new_bytes[8..12].try_into().unwrap()) as usize;
+    let new_header: serde_json::Value = serde_json::from_slice(&new_bytes[12..12 + new_header_len]).unwrap();
+    assert_eq!(new_header["version"], 2);
+    assert_eq!(new_header["sections"][0]["name"], "screen_runs");
+    assert!(new_bytes.len() * 10 < bytes.len(), "{} bytes encoded, {} raw", new_bytes.len(), bytes.len());
+    let new = Recording::parse(&new_bytes).unwrap();
+    assert_eq!(new, old);
+    // The screens are the raw frames of the file, byte for byte.
+    let frames = &bytes[12 + header_len..12 + header_len + new.frame_count() * 210 * 160];
+    for f in 0..new.frame_count() {
+        assert_eq!(new.screen(f), &frames[f * 210 * 160..(f + 1) * 210 * 160], "frame {f}");
+    }
+    let (mut a, mut b) = (vec![0u8; 84 * 84 * 4], vec![0u8; 84 * 84 * 4]);
+    old.observation(1, &mut FrameCache::default(), &mut a);
+    new.observation(1, &mut FrameCache::default(), &mut b);
+    assert_eq!(a, b);
+    for cut in (0..new_bytes.len()).step_by(7) {
+        assert!(Recording::parse(&new_bytes[..cut]).is_err(), "cut at {cut}");
+    }
+}

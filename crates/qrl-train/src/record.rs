@@ -78,7 +78,7 @@ pub fn run(args: RecordArgs) -> Result<()> {
         }
     }
     bar.finish_and_clear();
-    recording.frames = env.recorded_screens().to_vec();
+    recording.screens = env.take_recorded_screens();
     let payload = recording.to_bytes();
     let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
     gz.write_all(&payload)?;
@@ -86,13 +86,13 @@ pub fn run(args: RecordArgs) -> Result<()> {
     crate::persist::write_atomic(&args.out, &bytes)?;
     let returns: Vec<String> = recording.info.episodes.iter().map(|e| e.total.to_string()).collect();
     println!(
-        "wrote {}: {} steps, {} frames, {} episodes (returns {}), {:.1} MB",
+        "wrote {}: {} steps, {} frames, {} episodes (returns {}), {:.1} kB",
         args.out.display(),
         recording.steps(),
         recording.frame_count(),
         recording.info.episodes.len(),
         returns.join(", "),
-        bytes.len() as f64 / 1e6
+        bytes.len() as f64 / 1e3
     );
     Ok(())
 }

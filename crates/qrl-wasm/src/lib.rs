@@ -265,7 +265,7 @@ impl Replay {
             return Err(JsError::new(&format!("frame {frame} is past the recording's {} frames", self.rec.frame_count())));
         }
         let mut out = vec![0u8; SCREEN_LEN * 4];
-        for (pixel, &index) in out.chunks_exact_mut(4).zip(self.rec.screen(frame)) {
+        for (pixel, &index) in out.chunks_exact_mut(4).zip(&self.rec.screen(frame)) {
             pixel.copy_from_slice(&self.rgba[index as usize]);
         }
         Ok(out)
