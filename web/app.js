@@ -1,7 +1,7 @@
 // The playground. JavaScript here fetches files, reads controls and draws; every number it shows
 // comes from the wasm module (the trainer's own Rust code): preprocessing, the network, the
 // circuit, fine-tuning (in finetune-worker.js).
-import init, { Circuit, Model, Replay } from "./pkg/qrl_wasm.js";
+import init, { Circuit, FeatureMean, Model, Replay } from "./pkg/qrl_wasm.js";
 import { drawDiagram } from "./diagram.js";
 
 const GAMES = {
@@ -12,6 +12,7 @@ const GROUPS = ["conv1", "conv2", "conv3", "pre", "pqc", "hidden", "post"];
 const MAX_FILE_BYTES = 64 * 1024 * 1024;
 const STEPS_PER_SECOND = 15; // 1× speed: the agent acts every 4 frames of a 60 Hz console
 const ACTION_COLOURS = ["#7a869a", "#2b7bd6", "#d6552b"];
+const SURFACE_SLICE = 256; // steps averaged between two repaints of the progress
 
 const $ = (id) => document.getElementById(id);
 const status = $("status");
@@ -355,10 +356,10 @@ $("surface-go").addEventListener("click", async () => {
   try {
     const i = Number($("surface-i").value), j = Number($("surface-j").value), range = Number($("surface-range").value);
     const episode = currentEpisode();
-    if (!state.episodeMean || state.episodeMean.episode !== episode.first_step) {
-      out.textContent = `averaging the conv features over ${episode.steps} steps…`;
-      await new Promise((r) => setTimeout(r, 20));
-      state.episodeMean = { episode: episode.first_step, features: state.model.meanFeatures(state.replay, episode.first_step, episode.first_step + episode.steps) };
+    // Fine-tuning may change the conv layers: the mean belongs to one model and one episode.
+    if (state.episodeMean?.model !== state.model || state.episodeMean.episode !== episode.first_step) {
+      $("surface-go").disabled = true;
+      state.episodeMean = { model: state.model, episode: episode.first_step, features: await episodeFeatures(episode, out) };
     }
     const resolution = 48;
     const values = state.model.qSurface(state.episodeMean.features, i, j, 0, range, resolution);
@@ -366,8 +367,31 @@ $("surface-go").addEventListener("click", async () => {
     out.textContent = "";
   } catch (err) {
     out.textContent = err.message;
+  } finally {
+    $("surface-go").disabled = false;
   }
 });
+
+// The episode's mean conv features, summed in slices so that the page stays live and counts.
+// A copy of the model does the sums: fine-tuning may replace the shown one meanwhile.
+async function episodeFeatures(episode, out) {
+  const replay = state.replay;
+  const model = Model.fromCheckpoint(state.modelBytes);
+  const mean = new FeatureMean();
+  try {
+    const end = episode.first_step + episode.steps;
+    for (let from = episode.first_step; from < end; from += SURFACE_SLICE) {
+      out.textContent = `averaging the conv features over the episode: ${mean.steps.toLocaleString()} of ${episode.steps.toLocaleString()} steps…`;
+      await new Promise((r) => setTimeout(r, 0));
+      if (state.replay !== replay) throw new Error("another recording was loaded while the features were averaged: draw again");
+      mean.add(model, replay, from, Math.min(end, from + SURFACE_SLICE));
+    }
+    return mean.mean();
+  } finally {
+    mean.free();
+    model.free();
+  }
+}
 
 function drawSurfaces(values, resolution, range, i, j) {
   const actions = state.replayInfo.action_names.length;

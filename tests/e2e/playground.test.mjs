@@ -138,6 +138,9 @@ test("fine-tuning in the worker trains the model the panels show", async () => {
 test("the Q-value surfaces draw one map per action", async () => {
   await page.click("#panel-surface > summary");
   await page.click("#surface-go");
+  // A long episode takes a while to average: the page counts the steps as it goes.
+  await page.waitForFunction(() => /averaging the conv features over the episode: [1-9][\d,]* of [\d,]+ steps/.test(document.getElementById("surface-status").textContent));
+  assert.equal(await page.$eval("#surface-go", (b) => b.disabled), true);
   await page.waitForFunction(() => document.querySelectorAll("#surfaces canvas").length === 3, null, { timeout: 60_000 });
   assert.equal(await page.textContent("#surface-status"), "");
   assert.match(await page.textContent("#surfaces"), /colour from -?\d/);

@@ -150,25 +150,6 @@ impl Model {
         Ok(())
     }
 
-    /// The mean conv-stack output (the `pre` layer's inputs) over steps `from..to` of a recording.
-    #[wasm_bindgen(js_name = meanFeatures)]
-    pub fn mean_features(&mut self, replay: &mut Replay, from: usize, to: usize) -> Result<Vec<f32>, JsError> {
-        let to = to.min(replay.rec.steps());
-        if from >= to {
-            return Err(JsError::new("an empty range of steps"));
-        }
-        let mut sum: Vec<f64> = Vec::new();
-        let mut observation = vec![0u8; OBS_LEN];
-        for t in from..to {
-            replay.rec.observation(t, &mut replay.cache, &mut observation);
-            self.net.forward(&observation, 1)?;
-            let features = self.net.features();
-            sum.resize(features.len(), 0.0);
-            sum.iter_mut().zip(features).for_each(|(s, &f)| *s += f as f64);
-        }
-        Ok(sum.into_iter().map(|s| (s / (to - from) as f64) as f32).collect())
-    }
-
     /// The paper's Q-value surface: inputs `i` and `j` of the pre-processing layer swept over
     /// `low..=high` on a `resolution x resolution` grid (i along rows... j along columns), all
     /// other inputs held at `features`. Returns `[resolution, resolution, actions]`.
@@ -189,6 +170,64 @@ impl Model {
             }
         }
         Ok(self.net.forward_head(&batch, n)?)
+    }
+}
+
+/// The mean conv-stack output (the `pre` layer's inputs) over steps of a recording, which the
+/// paper's Q-value surfaces hold fixed. It is summed a slice of steps at a time, so that the page
+/// can show its progress over a long episode.
+#[wasm_bindgen]
+#[derive(Default)]
+pub struct FeatureMean {
+    sum: Vec<f64>,
+    steps: usize,
+}
+
+/// Observations a forward pass of `FeatureMean::add` takes at once.
+const FEATURE_BATCH: usize = 16;
+
+#[wasm_bindgen]
+impl FeatureMean {
+    #[wasm_bindgen(constructor)]
+    pub fn new() -> FeatureMean {
+        FeatureMean::default()
+    }
+
+    /// Adds steps `from..to` of `replay`, as `model` sees them.
+    pub fn add(&mut self, model: &mut Model, replay: &mut Replay, from: usize, to: usize) -> Result<(), JsError> {
+        if from >= to || to > replay.rec.steps() {
+            return Err(JsError::new(&format!("steps {from}..{to} are not a range of the recording's {} steps", replay.rec.steps())));
+        }
+        let mut observations = vec![0u8; FEATURE_BATCH * OBS_LEN];
+        for start in (from..to).step_by(FEATURE_BATCH) {
+            let batch = FEATURE_BATCH.min(to - start);
+            for (k, observation) in observations.chunks_exact_mut(OBS_LEN).take(batch).enumerate() {
+                replay.rec.observation(start + k, &mut replay.cache, observation);
+            }
+            model.net.forward(&observations[..batch * OBS_LEN], batch)?;
+            let features = model.net.features();
+            let width = features.len() / batch;
+            self.sum.resize(width, 0.0);
+            for row in features.chunks_exact(width) {
+                self.sum.iter_mut().zip(row).for_each(|(s, &f)| *s += f as f64);
+            }
+        }
+        self.steps += to - from;
+        Ok(())
+    }
+
+    /// Steps added so far.
+    #[wasm_bindgen(getter)]
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// The mean of every feature over the steps added.
+    pub fn mean(&self) -> Result<Vec<f32>, JsError> {
+        if self.steps == 0 {
+            return Err(JsError::new("no steps were added"));
+        }
+        Ok(self.sum.iter().map(|s| (s / self.steps as f64) as f32).collect())
     }
 }
 

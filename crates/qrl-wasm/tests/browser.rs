@@ -2,7 +2,7 @@
 //! that the native tests check, through the bindings JavaScript calls.
 #![cfg(target_arch = "wasm32")]
 
-use qrl_wasm::{Circuit, FineTuner, Model, Replay};
+use qrl_wasm::{Circuit, FeatureMean, FineTuner, Model, Replay};
 use serde::Deserialize;
 use wasm_bindgen_test::*;
 
@@ -189,4 +189,29 @@ fn fine_tuning_in_wasm_runs_the_trainers_update_and_saves_a_loadable_checkpoint(
     assert_ne!(tuned.forward(&observation).unwrap(), original.forward(&observation).unwrap(), "fine-tuning changed the model");
     let bad = serde_json::json!({"rates": {"conv1": -1.0}, "reward_scale": 1.0, "batch_size": 8});
     assert!(FineTuner::new(&model, &replay, js(&bad)).is_err());
+}
+
+#[wasm_bindgen_test]
+fn feature_means_add_up_the_same_in_any_slices_and_batches() {
+    let (mut model, mut replay) = breakout();
+    let steps = replay.steps();
+    let mut whole = FeatureMean::new();
+    whole.add(&mut model, &mut replay, 0, steps).unwrap();
+    // One step per call is a forward pass of batch 1: the batched passes must agree with it.
+    let mut one_by_one = FeatureMean::new();
+    for t in 0..steps {
+        one_by_one.add(&mut model, &mut replay, t, t + 1).unwrap();
+    }
+    let mut halves = FeatureMean::new();
+    halves.add(&mut model, &mut replay, 0, 37).unwrap();
+    halves.add(&mut model, &mut replay, 37, steps).unwrap();
+    assert_eq!((whole.steps(), one_by_one.steps(), halves.steps()), (steps, steps, steps));
+    let (a, b, c) = (whole.mean().unwrap(), one_by_one.mean().unwrap(), halves.mean().unwrap());
+    assert_eq!(a.len(), 3136);
+    assert!(a.iter().any(|&v| v > 0.0) && a.iter().all(|&v| v >= 0.0), "means of ReLU outputs");
+    let diff = |x: &[f32], y: &[f32]| x.iter().zip(y).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
+    assert!(diff(&a, &b) < 1e-5 && diff(&a, &c) < 1e-5, "{} {}", diff(&a, &b), diff(&a, &c));
+    assert!(FeatureMean::new().mean().is_err());
+    assert!(whole.add(&mut model, &mut replay, 5, 5).is_err());
+    assert!(whole.add(&mut model, &mut replay, 0, steps + 1).is_err());
 }
