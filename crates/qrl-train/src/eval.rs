@@ -65,13 +65,14 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let mut env = AtariEnv::new(game, args.seed as i32)?;
     let mut rng = Rng::stream(args.seed, "eval");
     let mut observation = vec![0u8; OBS_LEN];
-    let (mut returns, mut lengths) = (Vec::new(), Vec::new());
+    let (mut returns, mut lengths, mut cuts) = (Vec::new(), Vec::new(), 0usize);
     let bar = ProgressBar::new(args.episodes as u64);
     bar.set_style(ProgressStyle::with_template("episode {pos}/{len}  {msg}").expect("a valid template"));
     for episode in 1..=args.episodes {
         let mut stack = FrameStack::new(env.reset());
         let (mut total, mut steps) = (0.0f64, 0u64);
-        loop {
+        // An episode is cut when it reaches the step limit without ending.
+        let cut = loop {
             let action = match explore(&mut rng, args.epsilon) {
                 Some(random) => random,
                 None => {
@@ -87,19 +88,18 @@ pub fn run(args: EvalArgs) -> Result<()> {
                 bar.set_message(format!("{steps} steps, return {total}"));
             }
             if step.done || steps >= args.max_steps {
-                break;
+                break !step.done;
             }
-        }
+        };
         bar.inc(1);
         if !args.json {
-            let cut = if steps >= args.max_steps { ", cut" } else { "" };
-            bar.println(format!("episode {episode}: return {total} ({steps} steps{cut})"));
+            bar.println(format!("episode {episode}: return {total} ({steps} steps{})", if cut { ", cut" } else { "" }));
         }
         returns.push(total);
         lengths.push(steps);
+        cuts += cut as usize;
     }
     bar.finish_and_clear();
-    let cut = lengths.iter().filter(|&&l| l >= args.max_steps).count();
     let n = returns.len().max(1) as f64;
     let mean = returns.iter().sum::<f64>() / n;
     let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
@@ -109,11 +109,11 @@ pub fn run(args: EvalArgs) -> Result<()> {
         let value = json!({
             "game": game.name(), "checkpoint_step": info.step, "epsilon": args.epsilon,
             "returns": returns, "lengths": lengths, "mean": mean, "std": std, "min": min, "max": max,
-            "cut": cut, "max_steps": args.max_steps,
+            "cut": cuts, "max_steps": args.max_steps,
         });
         println!("{value}");
     } else {
-        let cut = if cut > 0 { format!(" ({cut} cut at {} steps)", args.max_steps) } else { String::new() };
+        let cut = if cuts > 0 { format!(" ({cuts} cut at {} steps)", args.max_steps) } else { String::new() };
         println!(
             "{} episodes of {game} (checkpoint at step {}, epsilon {}): mean {mean:.2}, std {std:.2}, min {min}, max {max}{cut}",
             returns.len(),
