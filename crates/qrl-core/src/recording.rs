@@ -27,8 +27,8 @@
 //! | `expectations`   | f32  | [steps, n]            | its qubit expectations <Z_i> (hybrid only) |
 //!
 //! Version 1, still read, stored the screens raw: one section `frames`, u8 [frames, 210, 160],
-//! in place of the first two. Raw, a well-played game of Pong is over a gigabyte (four screens
-//! of 33,600 bytes a step); encoded, it is a few tens of megabytes, in the browser too.
+//! in place of the first two. Raw, a long game of Pong (8,526 steps, four screens of 33,600 bytes
+//! each) was 1.15 GB, in the browser too; encoded, it is 21 MB.
 //!
 //! Step t's observation is rebuilt from the frames exactly as the environment built it: each of
 //! its four places is the preprocessed frame of one step, the newest last, repeating the
@@ -139,15 +139,22 @@ impl Screens {
         let screens = Self { runs, ends };
         for index in 0..screens.len() {
             let runs = screens.runs_of(index);
-            if runs.len() % 2 != 0 || runs.chunks_exact(2).any(|pair| pair[0] == 0) {
+            if runs.len() % 2 != 0 {
                 return damaged(format!("screen {index} is not a list of runs"));
             }
-            let pixels: usize = runs.chunks_exact(2).map(|pair| pair[0] as usize).sum();
+            let mut pixels = 0usize;
+            for pair in runs.chunks_exact(2) {
+                let (run, value) = (pair[0], pair[1]);
+                if run == 0 {
+                    return damaged(format!("screen {index} is not a list of runs"));
+                }
+                if value % 2 == 1 {
+                    return damaged(format!("screen {index} holds a palette index no NTSC screen uses"));
+                }
+                pixels += run as usize;
+            }
             if pixels != SCREEN_LEN {
                 return damaged(format!("screen {index} has {pixels} pixels, not {SCREEN_LEN}"));
-            }
-            if runs.chunks_exact(2).any(|pair| pair[1] % 2 == 1) {
-                return damaged(format!("screen {index} holds a palette index no NTSC screen uses"));
             }
         }
         Ok(screens)
