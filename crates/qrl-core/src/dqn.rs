@@ -316,6 +316,10 @@ pub struct UpdateStats {
     pub loss: f64,
     /// Mean over the batch of max_a Q_online(s, a).
     pub mean_max_q: f64,
+    /// The fraction of the batch's conv features (the ReLU outputs `pre` reads) above zero. At 0
+    /// the Q-values no longer depend on the screen and no gradient reaches the conv layers or
+    /// `pre`'s weights: the dead-ReLU state of the paper's classical runs that "failed to learn at all".
+    pub active_features: f64,
 }
 
 /// The online network, its target copy and the optimiser.
@@ -364,6 +368,8 @@ impl Learner {
         let mean_max_q = q.chunks_exact(actions).map(|row| row.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64).sum::<f64>()
             / size as f64;
         let (loss, grad) = td_loss(q, actions, &batch.actions, &targets);
+        let features = self.online.features();
+        let active_features = features.iter().filter(|&&v| v > 0.0).count() as f64 / features.len() as f64;
         let update = self.adam.step + 1;
         if !loss.is_finite() {
             return Err(TrainError::NonFiniteLoss { update, loss });
@@ -375,7 +381,7 @@ impl Learner {
                 return Err(TrainError::NonFiniteWeight { update, name: p.name.clone(), index, value: p.value[index] });
             }
         }
-        Ok(UpdateStats { loss, mean_max_q })
+        Ok(UpdateStats { loss, mean_max_q, active_features })
     }
 }
 

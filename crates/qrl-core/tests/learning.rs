@@ -68,3 +68,34 @@ fn a_non_finite_loss_stops_the_update_before_it_touches_the_weights() {
     assert!(err.to_string().contains("at update 1"));
     assert_eq!(learner.online.params()[0].value, weights);
 }
+
+#[test]
+fn an_update_reports_the_share_of_live_conv_features_and_a_dead_stack_learns_nothing_below_pre() {
+    let batch = terminal_batch(&[1.0, -1.0, 0.5]);
+    let mut learner = Learner::from_config(ModelConfig::classical(4, 4, 3), 5, config(1e-3, 1.0)).unwrap();
+    let mut fresh = learner.online.clone();
+    fresh.forward(&batch.observations, 3).unwrap();
+    let live = fresh.features().iter().filter(|&&v| v > 0.0).count() as f64 / fresh.features().len() as f64;
+    assert!(live > 0.05 && live < 0.95, "a fresh network's ReLUs are partly open: {live}");
+    assert_eq!(learner.update(&batch).unwrap().active_features, live);
+
+    // Every conv3 unit shut: the Q-values are one constant function of the screen, as in the
+    // classical runs that stayed at -21. (The latent features are then `pre.bias`, made nonzero
+    // here so that the hidden layer above stays open.)
+    let mut dead = Learner::from_config(ModelConfig::classical(4, 4, 3), 5, config(1e-3, 1.0)).unwrap();
+    for p in dead.online.params_mut() {
+        match p.name.as_str() {
+            "conv3.bias" => p.value.iter_mut().for_each(|v| *v = -100.0),
+            "pre.bias" => p.value.iter_mut().enumerate().for_each(|(i, v)| *v = if i % 2 == 0 { 1.0 } else { -1.0 }),
+            _ => {}
+        }
+    }
+    let before: Vec<(String, Vec<f32>)> = dead.online.params().iter().map(|p| (p.name.clone(), p.value.clone())).collect();
+    for _ in 0..3 {
+        assert_eq!(dead.update(&batch).unwrap().active_features, 0.0);
+    }
+    for (p, (name, value)) in dead.online.params().iter().zip(&before) {
+        let frozen = name.starts_with("conv") || name == "pre.weight";
+        assert_eq!(p.value == *value, frozen, "{name} should {}", if frozen { "get no gradient" } else { "still learn" });
+    }
+}

@@ -10,14 +10,21 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
 /// A CSV file whose first column is the environment step.
+#[derive(Debug)]
 pub struct Table {
     path: PathBuf,
     file: File,
 }
 
 impl Table {
-    /// Opens `path` for appending, writing `header` if the file is new.
+    /// Opens `path` for appending, writing `header` if the file is new. A table an older trainer
+    /// wrote with fewer columns is first rewritten under `header`, each value under its column's
+    /// name and the new columns left empty, so that a run resumed by a newer trainer keeps one
+    /// table; a column `header` lacks is an error rather than lost.
     pub fn open(path: &Path, header: &[&str]) -> Result<Self> {
+        if path.exists() {
+            migrate(path, header)?;
+        }
         let new = !path.exists();
         let mut file = OpenOptions::new().create(true).append(true).open(path).with_context(|| format!("opening {}", path.display()))?;
         if new {
@@ -31,6 +38,40 @@ impl Table {
         self.file.flush()?;
         Ok(())
     }
+}
+
+/// Rewrites the table at `path` under `header` if its own header is another (see `Table::open`).
+fn migrate(path: &Path, header: &[&str]) -> Result<()> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines();
+    let Some(first) = lines.next() else {
+        return crate::persist::write_atomic(path, format!("{}\n", header.join(",")).as_bytes());
+    };
+    let old: Vec<&str> = first.split(',').collect();
+    if old == header {
+        return Ok(());
+    }
+    let position = |name: &str| old.iter().position(|c| *c == name);
+    if let Some(lost) = old.iter().find(|c| !header.contains(c)) {
+        anyhow::bail!(
+            "{} has a column \"{lost}\" this trainer does not write (its columns: {}; this trainer's: {}): \
+             resume it with the trainer that started it",
+            path.display(),
+            old.join(","),
+            header.join(",")
+        );
+    }
+    let mut out = format!("{}\n", header.join(","));
+    for (i, line) in lines.enumerate() {
+        let cells: Vec<&str> = line.split(',').collect();
+        if cells.len() != old.len() {
+            anyhow::bail!("{} line {}: {} values under {} columns", path.display(), i + 2, cells.len(), old.len());
+        }
+        let row: Vec<&str> = header.iter().map(|name| position(name).map_or("", |k| cells[k])).collect();
+        out.push_str(&row.join(","));
+        out.push('\n');
+    }
+    crate::persist::write_atomic(path, out.as_bytes())
 }
 
 /// Keeps the header and the rows whose `step_column` is at most `step`; returns how many rows remain.
@@ -185,6 +226,25 @@ mod tests {
         }
         assert_eq!(records, 3, "file version, session start, one summary");
         assert!(bytes.windows(4).any(|w| w == b"loss"));
+    }
+
+    #[test]
+    fn a_table_with_fewer_columns_is_rewritten_by_name_and_one_with_a_foreign_column_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.csv");
+        std::fs::write(&path, "step,loss,time\n1,0.5,9\n2,,10\n").unwrap();
+        let mut table = Table::open(&path, &["step", "loss", "active", "time"]).unwrap();
+        table.row(&["3".into(), "0.25".into(), "0.1".into(), "11".into()]).unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "step,loss,active,time\n1,0.5,,9\n2,,,10\n3,0.25,0.1,11\n");
+        Table::open(&path, &["step", "loss", "active", "time"]).unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap().lines().count(), 4, "the same header: nothing rewritten");
+
+        let err = Table::open(&path, &["step", "loss", "time"]).unwrap_err().to_string();
+        assert!(err.contains("\"active\"") && err.contains("the trainer that started it"), "{err}");
+        assert_eq!(std::fs::read_to_string(&path).unwrap().lines().count(), 4, "a refused table is left as it was");
+        std::fs::write(&path, "step,loss\n1,0.5,7\n").unwrap();
+        let err = Table::open(&path, &["step", "loss", "active"]).unwrap_err().to_string();
+        assert!(err.contains("line 2: 3 values under 2 columns"), "{err}");
     }
 
     #[test]

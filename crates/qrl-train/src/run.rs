@@ -25,8 +25,19 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 pub const EPISODE_COLUMNS: [&str; 8] = ["episode", "env_step", "return", "length", "epsilon", "mean_10", "mean_100", "wall_time"];
-pub const TRAIN_COLUMNS: [&str; 10] =
-    ["env_step", "updates", "loss", "mean_max_q", "latent_mean", "latent_min", "latent_max", "epsilon", "steps_per_s", "wall_time"];
+pub const TRAIN_COLUMNS: [&str; 11] = [
+    "env_step",
+    "updates",
+    "loss",
+    "mean_max_q",
+    "latent_mean",
+    "latent_min",
+    "latent_max",
+    "features_active",
+    "epsilon",
+    "steps_per_s",
+    "wall_time",
+];
 
 /// The counters of a run, saved with every checkpoint.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -76,6 +87,9 @@ struct Interval {
     latent_count: usize,
     latent_min: f32,
     latent_max: f32,
+    active_features: f64,
+    /// Updates whose batch had not one conv feature above zero.
+    dead_updates: u64,
     started: Option<Instant>,
     start_step: u64,
 }
@@ -95,6 +109,8 @@ pub struct Run {
     /// Opened once the tables have been cut back to the step the run continues from.
     logs: Option<Logs>,
     session_start: Instant,
+    /// Whether this session has already said that the conv stack died.
+    warned_dead: bool,
 }
 
 struct Logs {
@@ -111,6 +127,17 @@ impl Logs {
             events: Events::create(&dir.join("tensorboard"), resumed_at)?,
         })
     }
+}
+
+/// Said once per session when a whole logging interval of updates saw no live conv feature: the
+/// run goes on (it is the user's to stop), but it will not learn.
+fn dead_stack_warning(step: u64, updates: u64) -> String {
+    format!(
+        "warning: at env step {step}, not one conv feature was above zero in the last {updates} minibatches: the Q-values \
+         no longer depend on the screen, and no gradient reaches the conv layers or pre's weights (the ReLUs died; \
+         features_active in train.csv). Runs in this state have not recovered; the paper's classical runs that \
+         stayed at -21 look like this. Consider stopping it and trying another seed."
+    )
 }
 
 fn f32_bytes(values: &[f32]) -> Vec<u8> {
@@ -141,6 +168,7 @@ impl Run {
             observation: vec![0; OBS_LEN],
             logs: None,
             session_start: Instant::now(),
+            warned_dead: false,
             config,
             dir: dir.to_path_buf(),
             env,
@@ -231,6 +259,8 @@ impl Run {
                 interval.updates += 1;
                 interval.loss += stats.loss;
                 interval.max_q += stats.mean_max_q;
+                interval.active_features += stats.active_features;
+                interval.dead_updates += u64::from(stats.active_features == 0.0);
                 let latent = self.learner.online.latent();
                 if !latent.is_empty() {
                     if interval.latent_count == 0 {
@@ -246,6 +276,10 @@ impl Run {
                 self.learner.sync_target();
             }
             if step.is_multiple_of(config.log_every) {
+                if !self.warned_dead && interval.updates > 0 && interval.dead_updates == interval.updates {
+                    self.warned_dead = true;
+                    bar.suspend(|| eprintln!("{}", dead_stack_warning(step, interval.updates)));
+                }
                 self.log_interval(&mut interval, epsilon)?;
             }
             if step.is_multiple_of(config.checkpoint_every) || step == config.total_steps {
@@ -304,7 +338,7 @@ impl Run {
         let seconds = interval.started.map(|t| t.elapsed().as_secs_f64()).unwrap_or(0.0);
         let steps_per_s = (step - interval.start_step) as f64 / seconds.max(1e-9);
         let per_update = |v: f64| if interval.updates == 0 { f64::NAN } else { v / interval.updates as f64 };
-        let (loss, max_q) = (per_update(interval.loss), per_update(interval.max_q));
+        let (loss, max_q, active) = (per_update(interval.loss), per_update(interval.max_q), per_update(interval.active_features));
         let latent = if interval.latent_count == 0 {
             [f64::NAN; 3]
         } else {
@@ -321,12 +355,13 @@ impl Run {
             number(latent[0]),
             number(latent[1]),
             number(latent[2]),
+            number(active),
             format!("{epsilon:.6}"),
             format!("{steps_per_s:.1}"),
             format!("{elapsed:.1}"),
         ])?;
         let mut scalars = vec![("train/epsilon", epsilon), ("train/steps_per_s", steps_per_s)];
-        for (tag, v) in [("train/loss", loss), ("train/mean_max_q", max_q), ("latent/mean", latent[0]), ("latent/min", latent[1]), ("latent/max", latent[2])] {
+        for (tag, v) in [("train/loss", loss), ("train/mean_max_q", max_q), ("latent/mean", latent[0]), ("latent/min", latent[1]), ("latent/max", latent[2]), ("features/active", active)] {
             if !v.is_nan() {
                 scalars.push((tag, v));
             }

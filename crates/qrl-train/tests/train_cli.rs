@@ -58,7 +58,7 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
         std::fs::write(&path, format!("{text}{row}\n")).unwrap();
     };
     append("episodes.csv", "99,650,5,50,0.5,1,1,9.9");
-    append("train.csv", "800,125,0.1,0.1,0,0,0,0.5,100,9.9");
+    append("train.csv", "800,125,0.1,0.1,0,0,0,0.2,0.5,100,9.9");
     let out = train(&["--resume", stopped.to_str().unwrap(), "--steps", "1500", "--quiet"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("resuming"), "{}", String::from_utf8_lossy(&out.stderr));
     ok(out);
