@@ -318,7 +318,7 @@ pub struct UpdateStats {
     pub mean_max_q: f64,
     /// The fraction of the batch's conv features (the ReLU outputs `pre` reads) above zero. At 0
     /// the Q-values no longer depend on the screen and no gradient reaches the conv layers or
-    /// `pre`'s weights: the dead-ReLU state of the paper's classical runs that "failed to learn at all".
+    /// `pre`'s weights: the dead-ReLU state in which our `c-baseline` runs stayed at -21.
     pub active_features: f64,
 }
 

@@ -133,10 +133,10 @@ impl Logs {
 /// run goes on (it is the user's to stop), but it will not learn.
 fn dead_stack_warning(step: u64, updates: u64) -> String {
     format!(
-        "warning: at env step {step}, not one conv feature was above zero in the last {updates} minibatches: the Q-values \
-         no longer depend on the screen, and no gradient reaches the conv layers or pre's weights (the ReLUs died; \
-         features_active in train.csv). Runs in this state have not recovered; the paper's classical runs that \
-         stayed at -21 look like this. Consider stopping it and trying another seed."
+        "warning: at env step {step}, not one conv feature was above zero in the last {updates} minibatches \
+         (features_active 0 in train.csv): the conv stack's ReLUs died, the Q-values no longer depend on the screen, \
+         and no gradient reaches the conv layers. The c-baseline runs that stayed at -21 did this and did not \
+         recover; consider stopping this run and trying another seed."
     )
 }
 
