@@ -519,7 +519,10 @@ function onWorkerMessage({ data }) {
     drawChart($("ft-loss"), ft.losses);
     drawChart($("ft-q"), ft.meanQ);
     const seconds = (performance.now() - ft.started) / 1000;
-    $("ft-status").textContent = `${data.updates} updates · ${(data.updates / Math.max(seconds, 1e-3)).toFixed(1)} updates/s · loss ${data.loss.toPrecision(3)}`;
+    const live = data.active_features > 0
+      ? `live conv features ${(100 * data.active_features).toFixed(1)}%`
+      : "no live conv feature: the conv stack's ReLUs died, so the model no longer sees the screen (reload the model and lower the conv rates)";
+    $("ft-status").textContent = `${data.updates} updates · ${(data.updates / Math.max(seconds, 1e-3)).toFixed(1)} updates/s · loss ${data.loss.toPrecision(3)} · ${live}`;
     $("ft-status").dataset.updates = String(data.updates);
     $("ft-status").dataset.losses = JSON.stringify(ft.losses);
   }

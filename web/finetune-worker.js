@@ -1,6 +1,6 @@
 // Fine-tuning off the main thread: the trainer's own DQN update (wasm) on a recording's
 // transitions. Messages in: start {checkpoint, recording, settings}, stop, resume, rates {rates}.
-// Messages out: progress {updates, loss, mean_max_q}, checkpoint {bytes}, error {message}.
+// Messages out: progress {updates, loss, mean_max_q, active_features}, checkpoint {bytes}, error {message}.
 import init, { FineTuner, Model, Replay } from "./pkg/qrl_wasm.js";
 
 const UPDATES_PER_MESSAGE = 2;

@@ -124,6 +124,7 @@ test("fine-tuning in the worker trains the model the panels show", async () => {
   await page.click("#ft-start");
   await page.waitForFunction(() => Number(document.getElementById("ft-status").dataset.updates ?? 0) >= 120, null, { timeout: 120_000 });
   await page.click("#ft-stop");
+  assert.match(await page.textContent("#ft-status"), /live conv features \d+\.\d%/);
   const losses = JSON.parse(await page.getAttribute("#ft-status", "data-losses"));
   assert.ok(losses.length >= 60 && losses.every(Number.isFinite), `every loss is a number: ${losses.slice(0, 5)}`);
   await page.waitForFunction(() => !document.getElementById("ft-download").disabled, null, { timeout: 10_000 });

@@ -410,14 +410,16 @@ impl FineTuner {
         })
     }
 
-    /// Runs `n` updates; returns `{updates, loss, mean_max_q}` (means over the `n`).
+    /// Runs `n` updates; returns `{updates, loss, mean_max_q, active_features}` (means over the
+    /// `n`; `active_features` is the share of conv features above zero, 0 once the stack has died).
     pub fn step(&mut self, n: usize) -> Result<JsValue, JsError> {
-        let (mut loss, mut max_q) = (0.0, 0.0);
+        let (mut loss, mut max_q, mut active) = (0.0, 0.0, 0.0);
         for _ in 0..n {
             self.memory.sample(&mut self.rng, self.batch_size, &mut self.batch)?;
             let stats = self.learner.update(&self.batch)?;
             loss += stats.loss;
             max_q += stats.mean_max_q;
+            active += stats.active_features;
             self.updates += 1;
             if self.updates.is_multiple_of(self.target_every) {
                 self.learner.sync_target();
@@ -428,8 +430,10 @@ impl FineTuner {
             updates: u64,
             loss: f64,
             mean_max_q: f64,
+            active_features: f64,
         }
-        to_js(&Progress { updates: self.updates, loss: loss / n.max(1) as f64, mean_max_q: max_q / n.max(1) as f64 })
+        let mean = |sum: f64| sum / n.max(1) as f64;
+        to_js(&Progress { updates: self.updates, loss: mean(loss), mean_max_q: mean(max_q), active_features: mean(active) })
     }
 
     /// Changes the learning rates (`{conv1, ..., post}`) without losing Adam's state.
