@@ -22,10 +22,11 @@ impl Table {
     /// name and the new columns left empty, so that a run resumed by a newer trainer keeps one
     /// table; a column `header` lacks is an error rather than lost.
     pub fn open(path: &Path, header: &[&str]) -> Result<Self> {
-        if path.exists() {
+        // A file a killed session left empty is as good as none.
+        let new = std::fs::metadata(path).map_or(true, |m| m.len() == 0);
+        if !new {
             migrate(path, header)?;
         }
-        let new = !path.exists();
         let mut file = OpenOptions::new().create(true).append(true).open(path).with_context(|| format!("opening {}", path.display()))?;
         if new {
             writeln!(file, "{}", header.join(",")).with_context(|| format!("writing {}", path.display()))?;
@@ -40,14 +41,11 @@ impl Table {
     }
 }
 
-/// Rewrites the table at `path` under `header` if its own header is another (see `Table::open`).
+/// Rewrites the non-empty table at `path` under `header` if its own header is another (see `Table::open`).
 fn migrate(path: &Path, header: &[&str]) -> Result<()> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut lines = text.lines();
-    let Some(first) = lines.next() else {
-        return crate::persist::write_atomic(path, format!("{}\n", header.join(",")).as_bytes());
-    };
-    let old: Vec<&str> = first.split(',').collect();
+    let old: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
     if old == header {
         return Ok(());
     }
