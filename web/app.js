@@ -125,6 +125,8 @@ function show(step) {
   $("timing").textContent = `${state.frameMs.toFixed(1)} ms per frame`;
   $("timing").dataset.ms = String(ms);
   document.body.dataset.step = String(step);
+  // Which frame each panel shows, so a reader (and the e2e test) can tell a skipped panel from a drawn one.
+  for (const d of Object.values(panels)) if (d.open) d.dataset.drawnStep = String(step);
   saveUrl();
 }
 
@@ -487,6 +489,7 @@ function startFinetune() {
   $("ft-start").disabled = true;
   $("ft-stop").disabled = false;
   $("ft-status").textContent = "starting…";
+  delete $("ft-status").dataset.stopped;
 }
 
 function stopFinetune() {
@@ -534,6 +537,10 @@ function onWorkerMessage({ data }) {
       state.modelBytes = data.bytes;
       $("ft-download").disabled = false;
       show(state.step);
+      if (data.final) {
+        $("ft-status").textContent += " · stopped; the panels show this model";
+        $("ft-status").dataset.stopped = "true";
+      }
     } catch (err) {
       $("ft-status").textContent = `the fine-tuned model could not be loaded: ${err.message}`;
     }

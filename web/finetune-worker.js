@@ -1,6 +1,7 @@
 // Fine-tuning off the main thread: the trainer's own DQN update (wasm) on a recording's
 // transitions. Messages in: start {checkpoint, recording, settings}, stop, resume, rates {rates}.
-// Messages out: progress {updates, loss, mean_max_q, active_features}, checkpoint {bytes}, error {message}.
+// Messages out: progress {updates, loss, mean_max_q, active_features}, checkpoint {bytes, final}, error {message};
+// `final` marks the checkpoint sent after a stop, the last one until the next resume.
 import init, { FineTuner, Model, Replay } from "./pkg/qrl_wasm.js";
 
 const UPDATES_PER_MESSAGE = 2;
@@ -15,9 +16,9 @@ function fail(err) {
   postMessage({ type: "error", message: `fine-tuning stopped: ${err.message ?? err}` });
 }
 
-function sendCheckpoint() {
+function sendCheckpoint(final) {
   const bytes = tuner.checkpoint();
-  postMessage({ type: "checkpoint", bytes }, [bytes.buffer]);
+  postMessage({ type: "checkpoint", bytes, final }, [bytes.buffer]);
   lastCheckpoint = performance.now();
 }
 
@@ -25,14 +26,14 @@ async function loop() {
   while (running) {
     try {
       postMessage({ type: "progress", ...tuner.step(UPDATES_PER_MESSAGE) });
-      if (performance.now() - lastCheckpoint > CHECKPOINT_EVERY_MS) sendCheckpoint();
+      if (performance.now() - lastCheckpoint > CHECKPOINT_EVERY_MS) sendCheckpoint(false);
     } catch (err) {
       fail(err);
       return;
     }
     await new Promise((resolve) => setTimeout(resolve, 0)); // let stop and rates messages in
   }
-  if (tuner) sendCheckpoint();
+  if (tuner) sendCheckpoint(true);
 }
 
 onmessage = async ({ data }) => {

@@ -81,8 +81,10 @@ test("a closed panel is skipped, and shows the current frame when opened again",
   assert.equal(await page.$eval("#panel-q", (d) => d.open), false);
   await goTo(31);
   await goTo(32);
+  assert.equal(await page.$eval("#panel-q", (d) => d.dataset.drawnStep), "30");
   await page.click("#panel-q > summary");
-  await page.waitForFunction(() => document.getElementById("panel-q").open);
+  // The toggle event that redraws the panel comes after `open` is set: wait for the drawing itself.
+  await page.waitForFunction(() => document.getElementById("panel-q").dataset.drawnStep === "32");
   const shown = await shownQ();
   shown.forEach((v, a) => assert.ok(Math.abs(v - native.q(32, a)) <= 1e-4, `step 32 action ${a}: page ${v}, native ${native.q(32, a)}`));
 });
@@ -127,7 +129,10 @@ test("fine-tuning in the worker trains the model the panels show", async () => {
   assert.match(await page.textContent("#ft-status"), /live conv features \d+\.\d%/);
   const losses = JSON.parse(await page.getAttribute("#ft-status", "data-losses"));
   assert.ok(losses.length >= 60 && losses.every(Number.isFinite), `every loss is a number: ${losses.slice(0, 5)}`);
-  await page.waitForFunction(() => !document.getElementById("ft-download").disabled, null, { timeout: 10_000 });
+  // After a stop the worker sends the model it ended with; the page says so when it has it.
+  await page.waitForFunction(() => document.getElementById("ft-status").dataset.stopped === "true", null, { timeout: 10_000 });
+  assert.match(await page.textContent("#ft-status"), /stopped; the panels show this model$/);
+  assert.equal(await page.$eval("#ft-download", (b) => b.disabled), false);
   await goTo(41);
   await goTo(40);
   assert.match(await page.textContent("#q-parity"), /^fine-tuned model \(\d+ updates\)/);
@@ -148,7 +153,6 @@ test("the Q-value surfaces draw one map per action", async () => {
 });
 
 test("a damaged file is refused with a message and changes nothing", async () => {
-  await page.waitForTimeout(1000); // the worker's last checkpoint after a stop
   await goTo(5);
   const before = await shownQ();
   const status = await page.textContent("#status");
