@@ -107,7 +107,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let max = returns.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if args.json {
         let value = json!({
-            "game": game.name(), "checkpoint_step": info.step, "epsilon": args.epsilon,
+            "game": game.name(), "checkpoint_step": info.step, "epsilon": args.epsilon, "seed": args.seed,
             "returns": returns, "lengths": lengths, "mean": mean, "std": std, "min": min, "max": max,
             "cut": cuts, "max_steps": args.max_steps,
         });

@@ -78,6 +78,7 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     let eval = ok(train(&["eval", "--checkpoint", whole.join("checkpoints/latest").to_str().unwrap(), "--episodes", "2", "--epsilon", "0.05", "--json"]));
     let value: serde_json::Value = serde_json::from_str(&eval).unwrap();
     assert_eq!(value["returns"].as_array().unwrap().len(), 2);
+    assert_eq!((value["epsilon"].as_f64(), value["seed"].as_u64()), (Some(0.05), Some(0)), "the evaluation says how it was made");
     for key in ["mean", "std", "min", "max"] {
         assert!(value[key].is_number(), "{key}");
     }
