@@ -71,6 +71,8 @@ pub enum EnvError {
     Rom(Game, std::io::Error),
     #[error("action {0} is not one of the agent's {n} actions", n = ACTIONS.len())]
     Action(usize),
+    #[error("seed {0} is too large: the emulator's random_seed is a 32-bit integer, so use 0 to {max}", max = i32::MAX)]
+    Seed(u64),
 }
 
 /// What one agent step returns.
@@ -111,7 +113,8 @@ pub struct AtariEnv {
 
 impl AtariEnv {
     /// A new emulator for `game`, seeded, with ALE's console output silenced.
-    pub fn new(game: Game, seed: i32) -> Result<Self, EnvError> {
+    pub fn new(game: Game, seed: u64) -> Result<Self, EnvError> {
+        let seed = i32::try_from(seed).map_err(|_| EnvError::Seed(seed))?;
         let dir = tempfile::tempdir().map_err(|e| EnvError::Rom(game, e))?;
         let rom = game.rom();
         let path = dir.path().join(rom.filename());

@@ -62,7 +62,7 @@ pub fn open_player(checkpoint: &Path, epsilon: f64) -> Result<(QNetwork, checkpo
 
 pub fn run(args: EvalArgs) -> Result<()> {
     let (mut net, info, game) = open_player(&args.checkpoint, args.epsilon)?;
-    let mut env = AtariEnv::new(game, args.seed as i32)?;
+    let mut env = AtariEnv::new(game, args.seed)?;
     let mut rng = Rng::stream(args.seed, "eval");
     let mut observation = vec![0u8; OBS_LEN];
     let (mut returns, mut lengths, mut cuts) = (Vec::new(), Vec::new(), 0usize);

@@ -36,7 +36,7 @@ pub struct RecordArgs {
 
 pub fn run(args: RecordArgs) -> Result<()> {
     let (mut net, info, game) = open_player(&args.checkpoint, args.epsilon)?;
-    let mut env = AtariEnv::new(game, args.seed as i32)?;
+    let mut env = AtariEnv::new(game, args.seed)?;
     env.start_recording();
     let mut rng = Rng::stream(args.seed, "record");
     let mut recording = Recording::new(game.name(), info.model.clone(), info.step, args.epsilon, args.seed, &ACTION_NAMES);

@@ -153,9 +153,10 @@ impl Run {
         if !resume && config_path.exists() {
             bail!("{} already holds a run: resume it with --resume {0}, or choose another --out", dir.display());
         }
-        persist::write_atomic(&config_path, config.to_toml().as_bytes())?;
         let seed = config.seed;
-        let env = AtariEnv::new(config.game, seed as i32)?;
+        // The emulator comes first: a seed it refuses must not leave a config behind that blocks the next try.
+        let env = AtariEnv::new(config.game, seed)?;
+        persist::write_atomic(&config_path, config.to_toml().as_bytes())?;
         let learner = Learner::from_config(config.model_config(), seed, config.update_config())?;
         let replay = ReplayMemory::new(config.replay_capacity, FRAME_LEN);
         let latest = if resume { persist::latest_checkpoint(dir) } else { None };

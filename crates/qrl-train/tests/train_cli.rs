@@ -119,6 +119,12 @@ fn bad_runs_exit_2_with_a_message() {
         assert_eq!(out.status.code(), Some(2), "{contents}: {stderr}");
         assert!(stderr.contains(message), "{contents}: {stderr}");
     }
+    let refused = dir.path().join("refused");
+    let out = train(&["--game", "pong", "--seed", "2147483648", "--steps", "10", "--out", refused.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("seed 2147483648 is too large"), "{stderr}");
+    assert!(!refused.join("config.toml").exists(), "a refused run leaves no config that would block the next try");
     let out = train(&["--resume", dir.path().join("nothing").to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("config.toml"));
