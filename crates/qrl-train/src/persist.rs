@@ -14,6 +14,24 @@ use std::path::{Path, PathBuf};
 pub const MODEL_FILE: &str = "model.safetensors";
 pub const STATE_FILE: &str = "state.safetensors";
 pub const REPLAY_FILE: &str = "replay.bin.gz";
+pub const LOCK_FILE: &str = "lock";
+
+/// Takes `dir/lock` for as long as the returned file lives, so that a second trainer started on a
+/// run folder that is training is refused, instead of writing its rows and checkpoints between the
+/// first one's. The system lets go of the lock when the process ends, however it ends.
+pub fn lock_run_folder(dir: &Path) -> Result<File> {
+    let path = dir.join(LOCK_FILE);
+    let file = File::options().create(true).truncate(false).write(true).open(&path).with_context(|| format!("opening {}", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => Ok(file),
+        Err(fs::TryLockError::WouldBlock) => anyhow::bail!(
+            "{} is in use: another trainer holds {}; stop it first, or choose another --out",
+            dir.display(),
+            path.display()
+        ),
+        Err(fs::TryLockError::Error(e)) => Err(e).with_context(|| format!("locking {}", path.display())),
+    }
+}
 
 fn sync_dir(dir: &Path) -> Result<()> {
     File::open(dir).and_then(|d| d.sync_all()).with_context(|| format!("syncing {}", dir.display()))

@@ -111,6 +111,8 @@ pub struct Run {
     session_start: Instant,
     /// Whether this session has already said that the conv stack died.
     warned_dead: bool,
+    /// Held while the run lives: see [`persist::lock_run_folder`].
+    _lock: std::fs::File,
 }
 
 struct Logs {
@@ -149,6 +151,7 @@ impl Run {
     /// latest checkpoint.
     pub fn open(config: TrainConfig, dir: &Path, resume: bool) -> Result<Self> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating the run folder {}", dir.display()))?;
+        let lock = persist::lock_run_folder(dir)?;
         let config_path = dir.join("config.toml");
         if !resume && config_path.exists() {
             bail!("{} already holds a run: resume it with --resume {0}, or choose another --out", dir.display());
@@ -170,6 +173,7 @@ impl Run {
             logs: None,
             session_start: Instant::now(),
             warned_dead: false,
+            _lock: lock,
             config,
             dir: dir.to_path_buf(),
             env,

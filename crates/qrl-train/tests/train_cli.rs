@@ -23,6 +23,26 @@ fn small_run(dir: &Path, seed: &str, steps: &str) {
     ok(train(&[SMALL, &["--seed", seed, "--steps", steps, "--out", out]].concat()));
 }
 
+/// A trainer started in the background, killed when dropped, so that a failing test leaves no
+/// process behind.
+struct Background(std::process::Child);
+
+impl Background {
+    fn start(args: &[&str]) -> Self {
+        Self(Command::new(env!("CARGO_BIN_EXE_train")).args(args).stderr(std::process::Stdio::null()).spawn().expect("train starts"))
+    }
+    fn running(&mut self) -> bool {
+        self.0.try_wait().unwrap().is_none()
+    }
+}
+
+impl Drop for Background {
+    fn drop(&mut self) {
+        let _ = self.0.kill(); // SIGKILL
+        let _ = self.0.wait();
+    }
+}
+
 /// The CSV without the columns that measure time.
 fn table(path: &Path, drop: &[&str]) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(path).unwrap();
@@ -208,6 +228,28 @@ fn killing_the_trainer_at_random_moments_loses_and_corrupts_nothing() {
             qrl_core::checkpoint::load(&bytes).unwrap();
         }
     }
+}
+
+#[test]
+fn a_second_trainer_on_a_folder_that_is_training_is_refused() {
+    let root = tempfile::tempdir().unwrap();
+    let dir = root.path().join("busy");
+    let out = dir.to_str().unwrap();
+    let mut first = Background::start(&[SMALL, &["--steps", "1000000", "--out", out]].concat());
+    while !dir.join("config.toml").exists() {
+        assert!(first.running(), "the first trainer ended early");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let config_before = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    for second in [vec!["--resume", out, "--quiet", "--steps", "20"], [SMALL, &["--steps", "10", "--out", out]].concat()] {
+        let refused = train(&second);
+        let stderr = String::from_utf8_lossy(&refused.stderr);
+        assert_eq!(refused.status.code(), Some(2), "{second:?}: {stderr}");
+        assert!(stderr.contains("is in use: another trainer holds") && stderr.contains("busy/lock"), "{second:?}: {stderr}");
+    }
+    assert_eq!(std::fs::read_to_string(dir.join("config.toml")).unwrap(), config_before, "the refused trainers wrote nothing");
+    drop(first); // SIGKILL: the system lets go of its lock all the same
+    ok(train(&["--resume", out, "--quiet", "--steps", "1"]));
 }
 
 /// A disk that fills up, simulated with a file-size limit (`ulimit -f`, with SIGXFSZ ignored so
