@@ -124,10 +124,10 @@ fn a_saved_state_carries_over_into_the_next_episode() {
 
 #[test]
 fn a_seed_or_action_the_emulator_cannot_take_is_an_error_naming_it() {
-    let too_large = u64::from(i32::MAX as u32) + 1;
-    let message = AtariEnv::new(Game::Pong, too_large).err().expect("a seed above i32::MAX is refused").to_string();
+    let largest = i32::MAX as u64;
+    let message = AtariEnv::new(Game::Pong, largest + 1).err().expect("a seed above i32::MAX is refused").to_string();
     assert!(message.contains("seed 2147483648") && message.contains("0 to 2147483647"), "{message}");
-    let mut env = AtariEnv::new(Game::Pong, u64::from(i32::MAX as u32)).unwrap();
+    let mut env = AtariEnv::new(Game::Pong, largest).unwrap();
     env.reset();
     assert_eq!(env.step(3).unwrap_err().to_string(), "action 3 is not one of the agent's 3 actions");
 }

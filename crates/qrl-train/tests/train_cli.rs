@@ -199,24 +199,23 @@ fn killing_the_trainer_at_random_moments_loses_and_corrupts_nothing() {
     };
     ok(train(&config(&whole).iter().map(String::as_str).collect::<Vec<_>>()));
     let mut rng = qrl_core::rng::Rng::seed(99);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_train")).args(config(&killed)).spawn().unwrap();
+    let start = |args: &[String]| Background::start(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let mut child = start(&config(&killed));
     let mut kills = 0;
     loop {
         std::thread::sleep(Duration::from_millis(300 + rng.below(1500) as u64));
-        if child.try_wait().unwrap().is_some() {
+        if !child.running() {
             break;
         }
-        child.kill().unwrap(); // SIGKILL
-        child.wait().unwrap();
+        drop(child); // SIGKILL
         kills += 1;
         // Whatever the moment, the latest checkpoint loads and is whole.
         if let Ok(bytes) = std::fs::read(killed.join("checkpoints/latest/model.safetensors")) {
             qrl_core::checkpoint::load(&bytes).expect("checkpoints/latest always loads");
         }
-        let resume = ["--resume", killed.to_str().unwrap(), "--quiet"];
-        child = Command::new(env!("CARGO_BIN_EXE_train")).args(resume).spawn().unwrap();
+        child = start(&["--resume", killed.to_str().unwrap(), "--quiet"].map(String::from));
     }
-    assert!(child.wait().unwrap().success());
+    assert!(child.0.wait().unwrap().success());
     assert!(kills >= 2, "the run should have been killed a few times, was {kills}");
     let rows = episodes(&killed);
     let numbers: Vec<u64> = rows.iter().map(|r| r[0].parse().unwrap()).collect();
