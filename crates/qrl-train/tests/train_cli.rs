@@ -289,3 +289,32 @@ fn an_unwritable_run_folder_is_an_error_naming_it() {
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("creating the run folder /proc/qrl-run"), "{stderr}");
 }
+
+/// A conv stack whose ReLUs all died cannot recover (no gradient reaches it), so the trainer says
+/// so, once, and goes on; a healthy run says nothing.
+#[test]
+fn a_conv_stack_that_died_is_reported_once_and_the_run_goes_on() {
+    let root = tempfile::tempdir().unwrap();
+    let run = root.path().join("run");
+    let healthy = train(&[SMALL, &["--seed", "5", "--steps", "600", "--out", run.to_str().unwrap()]].concat());
+    let stderr = String::from_utf8_lossy(&healthy.stderr).into_owned();
+    assert!(healthy.status.success() && !stderr.contains("warning"), "{stderr}");
+    // Kill every conv3 feature: its inputs are at most a few units, so no batch lifts one above zero.
+    let model_path = run.join("checkpoints/latest/model.safetensors");
+    let (mut net, info) = qrl_core::checkpoint::load(&std::fs::read(&model_path).unwrap()).unwrap();
+    let bias = net.params_mut().into_iter().find(|p| p.name == "conv3.bias").expect("the model has conv3.bias");
+    bias.value.iter_mut().for_each(|b| *b = -1000.0);
+    std::fs::write(&model_path, qrl_core::checkpoint::save(&net, &info)).unwrap();
+
+    let dead = train(&["--resume", run.to_str().unwrap(), "--steps", "1400", "--quiet"]);
+    let stderr = String::from_utf8_lossy(&dead.stderr).into_owned();
+    assert!(dead.status.success(), "{stderr}");
+    let warning = "warning: at env step 800, not one conv feature was above zero in the last 50 minibatches";
+    assert!(stderr.contains(warning), "{stderr}");
+    assert_eq!(stderr.matches("warning").count(), 1, "said once a session: {stderr}");
+    let text = std::fs::read_to_string(run.join("train.csv")).unwrap();
+    let column = text.lines().next().unwrap().split(',').position(|c| c == "features_active").unwrap();
+    let active: Vec<(u64, f64)> = table(&run.join("train.csv"), &[]).iter().filter(|r| !r[column].is_empty()).map(|r| (r[0].parse().unwrap(), r[column].parse().unwrap())).collect();
+    assert!(active.iter().all(|&(step, share)| (step <= 600) == (share > 0.0)), "features_active in train.csv: {active:?}");
+    assert_eq!(active.len(), 6, "one row every 200 steps once updates begin at 300: {active:?}");
+}
