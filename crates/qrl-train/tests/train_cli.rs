@@ -186,7 +186,7 @@ fn a_recording_replays_the_observations_and_q_values_of_the_game() {
 
 #[test]
 fn killing_the_trainer_at_random_moments_loses_and_corrupts_nothing() {
-    use std::time::Duration;
+    use std::time::Instant;
     let root = tempfile::tempdir().unwrap();
     let (whole, killed) = (root.path().join("whole"), root.path().join("killed"));
     // SMALL, checkpointing every 150 steps.
@@ -197,13 +197,17 @@ fn killing_the_trainer_at_random_moments_loses_and_corrupts_nothing() {
         args.extend(["--seed", "11", "--steps", "1500", "--out", dir.to_str().unwrap()].map(String::from));
         args
     };
+    let started = Instant::now();
     ok(train(&config(&whole).iter().map(String::as_str).collect::<Vec<_>>()));
+    // Each life lasts 3% to 30% of an uninterrupted run, however fast the machine: at least four
+    // lives, so at least three kills (two, should the machine get twice as fast meanwhile).
+    let whole_run = started.elapsed();
     let mut rng = qrl_core::rng::Rng::seed(99);
     let start = |args: &[String]| Background::start(&args.iter().map(String::as_str).collect::<Vec<_>>());
     let mut child = start(&config(&killed));
     let mut kills = 0;
     loop {
-        std::thread::sleep(Duration::from_millis(300 + rng.below(1500) as u64));
+        std::thread::sleep(whole_run.mul_f64(0.03 + 0.27 * rng.uniform()));
         if !child.running() {
             break;
         }
