@@ -200,7 +200,7 @@ fn killing_the_trainer_at_random_moments_loses_and_corrupts_nothing() {
     let started = Instant::now();
     ok(train(&config(&whole).iter().map(String::as_str).collect::<Vec<_>>()));
     // Each life lasts 3% to 30% of an uninterrupted run, however fast the machine: at least four
-    // lives, so at least three kills (two, should the machine get twice as fast meanwhile).
+    // lives, so at least three kills; asking for two leaves a margin for a machine whose load drops.
     let whole_run = started.elapsed();
     let mut rng = qrl_core::rng::Rng::seed(99);
     let start = |args: &[String]| Background::start(&args.iter().map(String::as_str).collect::<Vec<_>>());
