@@ -6,7 +6,7 @@
 //!
 //! Natively on a processor with AVX-512, the products whose output width is a multiple of 16 and
 //! whose inner dimension is long (every conv layer's forward product and weight gradient, and the
-//! widest dense products) run on the kernel in [`avx512`]; the rest, and all of the browser's
+//! widest dense products) run on the kernel in `avx512`; the rest, and all of the browser's
 //! products, go to matrixmultiply. The kernel reads its left operand in place, with any strides
 //! (a broadcast per element, no packed copy), and sums every output element in one fixed order.
 //!

@@ -279,7 +279,7 @@ impl QNetwork {
         Ok(q)
     }
 
-    /// Each qubit's Bloch vector (<X>, <Y>, <Z>) for sample `b` of the last forward pass
+    /// Each qubit's Bloch vector (`<X>`, `<Y>`, `<Z>`) for sample `b` of the last forward pass
     /// (hybrid only).
     pub fn bloch_vectors(&self, b: usize) -> Option<Vec<[f64; 3]>> {
         let Head::Hybrid { pqc, .. } = &self.head else { return None };

@@ -14,16 +14,16 @@
 //!
 //! | section          | type | shape                 | meaning |
 //! |------------------|------|-----------------------|---------|
-//! | `screen_runs`    | u8   | [bytes]               | every emulator screen in order, run-length encoded (see [`Screens`]) |
-//! | `screen_lengths` | u32  | [frames]              | the bytes of `screen_runs` each screen takes |
-//! | `obs_frame`      | u32  | [steps]               | the frame whose screen is the newest in step t's observation |
-//! | `pooled`         | u8   | [steps]               | 1: that screen is max-pooled with the frame before it; 0 at a reset |
-//! | `episode_start`  | u8   | [steps]               | 1: step t is the first of an episode |
-//! | `action`         | u8   | [steps]               | the action taken (index into `actions`) |
-//! | `reward`         | f32  | [steps]               | the raw reward of the step |
-//! | `done`           | u8   | [steps]               | 1: the step ended the episode |
-//! | `q`              | f32  | [steps, actions]      | Q-values the native model computed on step t's observation |
-//! | `latent`         | f32  | [steps, n*L]          | its latent features (empty for `mnih`) |
+//! | `screen_runs`    | u8   | `[bytes]`             | every emulator screen in order, run-length encoded (see [`Screens`]) |
+//! | `screen_lengths` | u32  | `[frames]`            | the bytes of `screen_runs` each screen takes |
+//! | `obs_frame`      | u32  | `[steps]`             | the frame whose screen is the newest in step t's observation |
+//! | `pooled`         | u8   | `[steps]`             | 1: that screen is max-pooled with the frame before it; 0 at a reset |
+//! | `episode_start`  | u8   | `[steps]`             | 1: step t is the first of an episode |
+//! | `action`         | u8   | `[steps]`             | the action taken (index into `actions`) |
+//! | `reward`         | f32  | `[steps]`             | the raw reward of the step |
+//! | `done`           | u8   | `[steps]`             | 1: the step ended the episode |
+//! | `q`              | f32  | `[steps, actions]`    | Q-values the native model computed on step t's observation |
+//! | `latent`         | f32  | `[steps, n*L]`        | its latent features (empty for `mnih`) |
 //! | `expectations`   | f32  | [steps, n]            | its qubit expectations <Z_i> (hybrid only) |
 //!
 //! Version 1, still read, stored the screens raw: one section `frames`, u8 [frames, 210, 160],
