@@ -24,7 +24,7 @@
 //! | `done`           | u8   | `[steps]`             | 1: the step ended the episode |
 //! | `q`              | f32  | `[steps, actions]`    | Q-values the native model computed on step t's observation |
 //! | `latent`         | f32  | `[steps, n*L]`        | its latent features (empty for `mnih`) |
-//! | `expectations`   | f32  | [steps, n]            | its qubit expectations <Z_i> (hybrid only) |
+//! | `expectations`   | f32  | `[steps, n]`          | its qubit expectations `<Z_i>` (hybrid only) |
 //!
 //! Version 1, still read, stored the screens raw: one section `frames`, u8 [frames, 210, 160],
 //! in place of the first two. Raw, a long game of Pong (8,526 steps, four screens of 33,600 bytes
