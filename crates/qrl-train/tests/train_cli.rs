@@ -24,12 +24,12 @@ fn small_run(dir: &Path, seed: &str, steps: &str) {
 }
 
 /// A trainer started in the background, killed when dropped, so that a failing test leaves no
-/// process behind.
+/// process behind. Its stderr is the test's, so that a trainer that fails says why.
 struct Background(std::process::Child);
 
 impl Background {
     fn start(args: &[&str]) -> Self {
-        Self(Command::new(env!("CARGO_BIN_EXE_train")).args(args).stderr(std::process::Stdio::null()).spawn().expect("train starts"))
+        Self(Command::new(env!("CARGO_BIN_EXE_train")).args(args).spawn().expect("train starts"))
     }
     fn running(&mut self) -> bool {
         self.0.try_wait().unwrap().is_none()
