@@ -10,6 +10,8 @@ const GAMES = {
 };
 const GROUPS = ["conv1", "conv2", "conv3", "pre", "pqc", "hidden", "post"];
 const MAX_FILE_BYTES = 64 * 1024 * 1024;
+const MAX_UNPACKED_BYTES = 256 * 1024 * 1024;
+const mib = (bytes) => `${Math.ceil(bytes / 2 ** 20)} MiB`;
 const STEPS_PER_SECOND = 15; // 1× speed: the agent acts every 4 frames of a 60 Hz console
 const ACTION_COLOURS = ["#7a869a", "#2b7bd6", "#d6552b"];
 const SURFACE_SLICE = 256; // steps averaged between two repaints of the progress
@@ -40,14 +42,35 @@ function say(text, isError = false) {
 
 // ---- loading -------------------------------------------------------------------------------
 
-async function gunzipIfNeeded(bytes) {
+// Unpacks gzip (recordings ship compressed) while counting, so that a small file that unpacks to
+// gigabytes is refused before it takes the tab's memory.
+async function gunzipIfNeeded(bytes, name) {
   if (bytes[0] !== 0x1f || bytes[1] !== 0x8b) return bytes;
-  const stream = new Blob([bytes]).stream().pipeThrough(new DecompressionStream("gzip"));
-  try {
-    return new Uint8Array(await new Response(stream).arrayBuffer());
-  } catch {
-    throw new Error("the file looks gzip-compressed but does not decompress (truncated?)");
+  const reader = new Blob([bytes]).stream().pipeThrough(new DecompressionStream("gzip")).getReader();
+  const chunks = [];
+  let length = 0;
+  for (;;) {
+    let chunk;
+    try {
+      chunk = await reader.read();
+    } catch {
+      throw new Error(`${name} looks gzip-compressed but does not decompress (truncated?)`);
+    }
+    if (chunk.done) break;
+    length += chunk.value.length;
+    if (length > MAX_UNPACKED_BYTES) {
+      reader.cancel();
+      throw new Error(`${name} unpacks to more than ${mib(MAX_UNPACKED_BYTES)}; the page takes files up to ${mib(MAX_UNPACKED_BYTES)} unpacked`);
+    }
+    chunks.push(chunk.value);
   }
+  const unpacked = new Uint8Array(length);
+  let at = 0;
+  for (const chunk of chunks) {
+    unpacked.set(chunk, at);
+    at += chunk.length;
+  }
+  return unpacked;
 }
 
 async function fetchBytes(url) {
@@ -80,7 +103,7 @@ async function loadGame(game, step = 0) {
   const files = GAMES[game];
   const [checkpoint, recording] = await Promise.all([fetchBytes(files.checkpoint), fetchBytes(files.recording)]);
   state.step = step;
-  install(checkpoint, await gunzipIfNeeded(recording));
+  install(checkpoint, await gunzipIfNeeded(recording, files.recording));
   describe();
 }
 
@@ -559,26 +582,45 @@ for (const id of ["ft-scale", "ft-batch"]) $(id).addEventListener("change", save
 
 // ---- bring your own files -------------------------------------------------------------------------
 
+// A safetensors file begins with its header's length (8 bytes) and then the header, a JSON object.
+const looksLikeSafetensors = (bytes) => bytes.length > 8 && bytes[8] === 0x7b;
+const isRecording = (bytes) => new TextDecoder().decode(bytes.slice(0, 8)) === "QRLREC01";
+
+// Runs a loader, naming the file in what it throws.
+function loadNamed(name, load) {
+  try {
+    return load();
+  } catch (err) {
+    throw new Error(`${name}: ${err.message ?? err}`);
+  }
+}
+
 async function openFiles(files) {
-  let modelBytes = state.modelBytes, recording = state.recordingBytes;
+  let checkpoint = { name: "the current checkpoint", bytes: state.modelBytes };
+  let recording = { name: "the current recording", bytes: state.recordingBytes };
   try {
     for (const file of files) {
-      if (file.size > MAX_FILE_BYTES) throw new Error(`${file.name} is ${(file.size / 1e6).toFixed(0)} MB; the page takes files up to ${MAX_FILE_BYTES / 1e6} MB`);
-      const bytes = await gunzipIfNeeded(new Uint8Array(await file.arrayBuffer()));
-      const magic = new TextDecoder().decode(bytes.slice(0, 8));
-      if (magic === "QRLREC01") recording = bytes;
-      else if (bytes.length >= 8) modelBytes = bytes; // safetensors: the checkpoint loader says what is wrong
-      else throw new Error(`${file.name} is neither a checkpoint nor a recording`);
+      if (file.size > MAX_FILE_BYTES) throw new Error(`${file.name} is ${mib(file.size)}; the page takes files up to ${mib(MAX_FILE_BYTES)}`);
+      const bytes = await gunzipIfNeeded(new Uint8Array(await file.arrayBuffer()), file.name);
+      if (isRecording(bytes)) recording = { name: file.name, bytes };
+      else if (looksLikeSafetensors(bytes)) checkpoint = { name: file.name, bytes };
+      else throw new Error(`${file.name} is neither a checkpoint (.safetensors) nor a recording (.qrlrec)`);
     }
     // Check before replacing anything, so that a bad file leaves the current state.
-    const model = Model.fromCheckpoint(modelBytes);
-    const replay = Replay.fromBytes(recording);
-    model.checkCompatible(replay);
-    model.free();
-    replay.free();
+    const model = loadNamed(checkpoint.name, () => Model.fromCheckpoint(checkpoint.bytes));
+    try {
+      const replay = loadNamed(recording.name, () => Replay.fromBytes(recording.bytes));
+      try {
+        model.checkCompatible(replay);
+      } finally {
+        replay.free();
+      }
+    } finally {
+      model.free();
+    }
     endFinetune();
     state.step = 0;
-    install(modelBytes, recording);
+    install(checkpoint.bytes, recording.bytes);
     describe();
   } catch (err) {
     say(`Not loaded: ${err.message}. The current model and recording are unchanged.`, true);

@@ -4,7 +4,7 @@
 import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
 import { readFile, mkdir } from "node:fs/promises";
-import { gunzipSync } from "node:zlib";
+import { gunzipSync, gzipSync } from "node:zlib";
 import { join } from "node:path";
 import { fileURLToPath } from "node:url";
 import { WEB, serveWeb, launchChromium } from "./harness.mjs";
@@ -152,15 +152,25 @@ test("the Q-value surfaces draw one map per action", async () => {
   assert.match(await page.textContent("#surfaces"), /colour from -?\d/);
 });
 
-test("a damaged file is refused with a message and changes nothing", async () => {
+test("a damaged, foreign or oversized file is refused with a message that names it, and changes nothing", async () => {
   await goTo(5);
   const before = await shownQ();
   const status = await page.textContent("#status");
   const checkpoint = await readFile(join(WEB, "assets", "pong.safetensors"));
-  for (const [name, bytes] of [["half.safetensors", checkpoint.subarray(0, checkpoint.length / 2)], ["notes.txt", Buffer.from("hello, not a model")]]) {
+  const recording = await readFile(join(WEB, "assets", "pong.qrlrec"));
+  const bomb = gzipSync(Buffer.alloc(300 * 2 ** 20)); // 300 KB that unpack to 300 MiB
+  const damaged = [
+    ["half.safetensors", checkpoint.subarray(0, checkpoint.length / 2), /half\.safetensors: not a readable checkpoint \(truncated or corrupt safetensors\)/],
+    ["notes.txt", Buffer.from("hello, not a model"), /notes\.txt is neither a checkpoint \(\.safetensors\) nor a recording \(\.qrlrec\)/],
+    ["half.qrlrec", recording.subarray(0, recording.length / 2), /half\.qrlrec looks gzip-compressed but does not decompress/],
+    ["bomb.qrlrec", bomb, /bomb\.qrlrec unpacks to more than 256 MiB/],
+    ["breakout.qrlrec", await readFile(join(WEB, "assets", "breakout.qrlrec")), /the recording is of breakout, the model plays pong/],
+  ];
+  for (const [name, bytes, message] of damaged) {
     await page.setInputFiles("#files", { name, mimeType: "application/octet-stream", buffer: bytes });
     await page.waitForFunction(() => document.getElementById("status").classList.contains("error"));
     assert.match(await page.textContent("#status"), /Not loaded: .*unchanged/);
+    assert.match(await page.textContent("#status"), message);
     assert.deepEqual(await shownQ(), before);
     await page.evaluate((s) => { const el = document.getElementById("status"); el.textContent = s; el.classList.remove("error"); }, status);
   }
