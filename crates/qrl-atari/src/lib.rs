@@ -155,7 +155,10 @@ impl AtariEnv {
         std::mem::swap(&mut self.previous_screen, &mut self.screen);
         // SAFETY: the screen buffer holds 210x160 bytes, what getScreen writes.
         unsafe {
-            debug_assert_eq!(ale_sys::getScreenWidth(self.ale) as usize * ale_sys::getScreenHeight(self.ale) as usize, SCREEN_WIDTH * SCREEN_HEIGHT);
+            debug_assert_eq!(
+                ale_sys::getScreenWidth(self.ale) as usize * ale_sys::getScreenHeight(self.ale) as usize,
+                SCREEN_WIDTH * SCREEN_HEIGHT
+            );
             ale_sys::getScreen(self.ale, self.screen.as_mut_ptr());
         }
         if let Some(recorded) = &mut self.recorded {

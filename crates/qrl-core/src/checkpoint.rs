@@ -60,14 +60,11 @@ pub enum CheckpointError {
 /// Serialises the network's weights and `info` (whose `model` must be the network's config).
 pub fn save(net: &QNetwork, info: &CheckpointInfo) -> Vec<u8> {
     assert_eq!(&info.model, net.config(), "checkpoint info describes another model");
-    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = net
-        .params()
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> =
+        net.params().iter().map(|p| (p.name.clone(), p.shape.clone(), p.value.iter().flat_map(|v| v.to_le_bytes()).collect())).collect();
+    let views = bytes
         .iter()
-        .map(|p| (p.name.clone(), p.shape.clone(), p.value.iter().flat_map(|v| v.to_le_bytes()).collect()))
-        .collect();
-    let views = bytes.iter().map(|(name, shape, data)| {
-        (name.as_str(), TensorView::new(Dtype::F32, shape.clone(), data).expect("shape matches data"))
-    });
+        .map(|(name, shape, data)| (name.as_str(), TensorView::new(Dtype::F32, shape.clone(), data).expect("shape matches data")));
     let header = serde_json::json!({"format": FORMAT_NAME, "version": CHECKPOINT_VERSION, "info": info});
     let metadata = HashMap::from([(METADATA_KEY.to_string(), header.to_string())]);
     safetensors::serialize(views, Some(metadata)).expect("serialising tensors in memory cannot fail")

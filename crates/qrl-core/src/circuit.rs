@@ -183,14 +183,7 @@ impl Circuit {
     }
 
     /// <Z_i> for every sample: `inputs` is `batch` rows of nL angles, `out` gets `batch` rows of n.
-    pub fn forward(
-        &self,
-        ws: &mut Workspace,
-        theta: &[f64],
-        inputs: &[f64],
-        batch: usize,
-        out: &mut [f64],
-    ) -> Result<(), CircuitError> {
+    pub fn forward(&self, ws: &mut Workspace, theta: &[f64], inputs: &[f64], batch: usize, out: &mut [f64]) -> Result<(), CircuitError> {
         self.check(theta, inputs, batch)?;
         check_len("expectations", out.len(), batch * self.qubits)?;
         self.run_forward(ws, theta, inputs, batch);
@@ -382,16 +375,7 @@ impl Circuit {
     /// Applies `gate` (direction +1) or its inverse (direction -1) to |psi>, and to |lambda> too
     /// when `with_lambda`.
     #[allow(clippy::too_many_arguments)]
-    fn apply_gate(
-        &self,
-        ws: &mut Workspace,
-        gate: &Gate,
-        theta: &[f64],
-        inputs: &[f64],
-        batch: usize,
-        direction: f64,
-        with_lambda: bool,
-    ) {
+    fn apply_gate(&self, ws: &mut Workspace, gate: &Gate, theta: &[f64], inputs: &[f64], batch: usize, direction: f64, with_lambda: bool) {
         let dim = self.dim();
         match *gate {
             Gate::Cz { control, target } => {
@@ -449,8 +433,7 @@ impl Circuit {
         ws.lambda_im.clear();
         for a in 0..self.dim() {
             for s in 0..batch {
-                let weight: f64 =
-                    (0..n).map(|i| if a >> i & 1 == 0 { grad_out[s * n + i] } else { -grad_out[s * n + i] }).sum();
+                let weight: f64 = (0..n).map(|i| if a >> i & 1 == 0 { grad_out[s * n + i] } else { -grad_out[s * n + i] }).sum();
                 ws.lambda_re.push(weight * ws.psi_re[a * batch + s]);
                 ws.lambda_im.push(weight * ws.psi_im[a * batch + s]);
             }
@@ -588,14 +571,19 @@ pub fn draw(circuit: &Circuit) -> String {
                 // clippy's enumerate-take-skip.
                 #[allow(clippy::needless_range_loop)]
                 for row in 2 * low..=2 * high {
-                    cells[row][placed.column] =
-                        if row == 2 * low || row == 2 * high { "●" } else if row % 2 == 0 { "┼" } else { "│" }.into();
+                    cells[row][placed.column] = if row == 2 * low || row == 2 * high {
+                        "●"
+                    } else if row % 2 == 0 {
+                        "┼"
+                    } else {
+                        "│"
+                    }
+                    .into();
                 }
             }
         }
     }
-    let widths: Vec<usize> =
-        (0..columns).map(|c| cells.iter().map(|row| row[c].chars().count()).max().unwrap_or(0)).collect();
+    let widths: Vec<usize> = (0..columns).map(|c| cells.iter().map(|row| row[c].chars().count()).max().unwrap_or(0)).collect();
     let label_width = format!("q{}", n - 1).len();
     let mut text = String::new();
     for (r, row) in cells.iter().enumerate() {

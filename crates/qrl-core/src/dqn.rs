@@ -233,7 +233,12 @@ impl ReplayMemory {
             *n = u64::from_le_bytes(b) as usize;
         }
         let [capacity, frame_len, next, len] = sizes;
-        if capacity == 0 || frame_len == 0 || next >= capacity || len > capacity || (capacity as u64).saturating_mul(frame_len as u64) > 1 << 34 {
+        if capacity == 0
+            || frame_len == 0
+            || next >= capacity
+            || len > capacity
+            || (capacity as u64).saturating_mul(frame_len as u64) > 1 << 34
+        {
             return Err(corrupt("impossible sizes"));
         }
         // Read before allocating: a header that promises more than the input holds fails at its
@@ -241,7 +246,11 @@ impl ReplayMemory {
         let mut read = |len: usize, what: &str| -> Result<Vec<u8>, ReplayError> {
             let mut buffer = Vec::new();
             std::io::Read::take(&mut *input, len as u64).read_to_end(&mut buffer).map_err(|_| corrupt(what))?;
-            if buffer.len() == len { Ok(buffer) } else { Err(corrupt(&format!("truncated {what}"))) }
+            if buffer.len() == len {
+                Ok(buffer)
+            } else {
+                Err(corrupt(&format!("truncated {what}")))
+            }
         };
         let frames = read(capacity * frame_len, "frames")?;
         let actions = read(capacity, "actions")?;
@@ -355,18 +364,12 @@ impl Learner {
         let actions = self.online.config().actions;
         self.q_next.clear();
         self.q_next.extend_from_slice(self.target.forward(&batch.next_observations, size)?);
-        let targets = td_targets(
-            &self.q_next,
-            actions,
-            &batch.rewards,
-            &batch.dones,
-            self.config.gamma as f32,
-            self.config.reward_scale as f32,
-        );
+        let targets =
+            td_targets(&self.q_next, actions, &batch.rewards, &batch.dones, self.config.gamma as f32, self.config.reward_scale as f32);
         self.online.zero_grad();
         let q = self.online.forward(&batch.observations, size)?;
-        let mean_max_q = q.chunks_exact(actions).map(|row| row.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64).sum::<f64>()
-            / size as f64;
+        let mean_max_q =
+            q.chunks_exact(actions).map(|row| row.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64).sum::<f64>() / size as f64;
         let (loss, grad) = td_loss(q, actions, &batch.actions, &targets);
         let features = self.online.features();
         let active_features = features.iter().filter(|&&v| v > 0.0).count() as f64 / features.len() as f64;

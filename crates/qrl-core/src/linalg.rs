@@ -68,22 +68,7 @@ pub fn gemm(alpha: f32, a: Operand, b: Operand, beta: f32, c: &mut [f32]) {
     // SAFETY: Operand::new checked that each slice holds its rows x cols elements, the strides
     // address exactly those, and `c` holds m x n elements written with strides (n, 1).
     unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            alpha,
-            a.data.as_ptr(),
-            rsa,
-            csa,
-            b.data.as_ptr(),
-            rsb,
-            csb,
-            beta,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
+        matrixmultiply::sgemm(m, k, n, alpha, a.data.as_ptr(), rsa, csa, b.data.as_ptr(), rsb, csb, beta, c.as_mut_ptr(), n as isize, 1);
     }
 }
 
@@ -175,7 +160,20 @@ pub mod avx512 {
 
     /// Picks the kernel instance for a tile of `rows` x `16 nv`.
     #[allow(clippy::too_many_arguments)]
-    unsafe fn tile(rows: usize, nv: usize, kc: usize, a: *const f32, rsa: isize, csa: isize, b: *const f32, ldb: usize, c: *mut f32, ldc: usize, alpha: f32, beta: f32) {
+    unsafe fn tile(
+        rows: usize,
+        nv: usize,
+        kc: usize,
+        a: *const f32,
+        rsa: isize,
+        csa: isize,
+        b: *const f32,
+        ldb: usize,
+        c: *mut f32,
+        ldc: usize,
+        alpha: f32,
+        beta: f32,
+    ) {
         macro_rules! dispatch {
             ($nv:literal; $($r:literal)*) => {
                 match rows {
@@ -194,7 +192,18 @@ pub mod avx512 {
     /// c[R, 16 NV] = alpha * a[R, kc] b[kc, 16 NV] + beta * c, the accumulators in registers.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn kernel<const R: usize, const NV: usize>(kc: usize, a: *const f32, rsa: isize, csa: isize, b: *const f32, ldb: usize, c: *mut f32, ldc: usize, alpha: f32, beta: f32) {
+    unsafe fn kernel<const R: usize, const NV: usize>(
+        kc: usize,
+        a: *const f32,
+        rsa: isize,
+        csa: isize,
+        b: *const f32,
+        ldb: usize,
+        c: *mut f32,
+        ldc: usize,
+        alpha: f32,
+        beta: f32,
+    ) {
         let mut acc = [[_mm512_setzero_ps(); NV]; R];
         let (mut a, mut b) = (a, b);
         for _ in 0..kc {
@@ -242,7 +251,18 @@ mod tests {
         let mut rng = crate::rng::Rng::seed(1);
         // The last six take the AVX-512 kernel where there is one (with b as stored): output
         // widths of one, two, three and four vectors, tiles cut short, several inner blocks.
-        let shapes = [(2, 3, 4), (1, 16, 3), (37, 29, 41), (64, 576, 64), (1, 256, 32), (5, 140, 16), (29, 513, 48), (100, 300, 32), (300, 257, 64), (1030, 600, 96)];
+        let shapes = [
+            (2, 3, 4),
+            (1, 16, 3),
+            (37, 29, 41),
+            (64, 576, 64),
+            (1, 256, 32),
+            (5, 140, 16),
+            (29, 513, 48),
+            (100, 300, 32),
+            (300, 257, 64),
+            (1030, 600, 96),
+        ];
         #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
         assert!(shapes[4..].iter().all(|&(m, k, n)| avx512::takes(m, k, n)));
         for (m, k, n) in shapes {

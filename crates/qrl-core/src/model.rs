@@ -13,8 +13,8 @@
 //! to (-pi, pi) as the paper's ablation does.
 
 use crate::circuit::{Circuit, CircuitError};
-use crate::layers::{ConvInput, 
-    relu_backward, relu_forward, tanh_pi_backward, tanh_pi_forward, CircuitGradient, Conv2d, Linear, Param, PqcLayer,
+use crate::layers::{
+    relu_backward, relu_forward, tanh_pi_backward, tanh_pi_forward, CircuitGradient, Conv2d, ConvInput, Linear, Param, PqcLayer,
 };
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -366,14 +366,7 @@ impl QNetwork {
 
     /// Every trainable tensor, in a fixed order: conv1, conv2, conv3, then the head's.
     pub fn params(&self) -> Vec<&Param> {
-        let mut p = vec![
-            &self.conv1.weight,
-            &self.conv1.bias,
-            &self.conv2.weight,
-            &self.conv2.bias,
-            &self.conv3.weight,
-            &self.conv3.bias,
-        ];
+        let mut p = vec![&self.conv1.weight, &self.conv1.bias, &self.conv2.weight, &self.conv2.bias, &self.conv3.weight, &self.conv3.bias];
         match &self.head {
             Head::Hybrid { pre, pqc, post } => p.extend([&pre.weight, &pre.bias, &pqc.theta, &post.weight, &post.bias]),
             Head::Classical { pre, hidden, post } => {
@@ -394,20 +387,11 @@ impl QNetwork {
             &mut self.conv3.bias,
         ];
         match &mut self.head {
-            Head::Hybrid { pre, pqc, post } => {
-                p.extend([&mut pre.weight, &mut pre.bias, &mut pqc.theta, &mut post.weight, &mut post.bias])
+            Head::Hybrid { pre, pqc, post } => p.extend([&mut pre.weight, &mut pre.bias, &mut pqc.theta, &mut post.weight, &mut post.bias]),
+            Head::Classical { pre, hidden, post } => {
+                p.extend([&mut pre.weight, &mut pre.bias, &mut hidden.weight, &mut hidden.bias, &mut post.weight, &mut post.bias])
             }
-            Head::Classical { pre, hidden, post } => p.extend([
-                &mut pre.weight,
-                &mut pre.bias,
-                &mut hidden.weight,
-                &mut hidden.bias,
-                &mut post.weight,
-                &mut post.bias,
-            ]),
-            Head::Mnih { hidden, post } => {
-                p.extend([&mut hidden.weight, &mut hidden.bias, &mut post.weight, &mut post.bias])
-            }
+            Head::Mnih { hidden, post } => p.extend([&mut hidden.weight, &mut hidden.bias, &mut post.weight, &mut post.bias]),
         }
         p
     }

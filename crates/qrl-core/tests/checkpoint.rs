@@ -18,15 +18,11 @@ fn hybrid_checkpoint() -> (QNetwork, Vec<u8>) {
 }
 
 /// Rebuilds `bytes` with its tensors and metadata passed through `edit`.
-fn rewrite(
-    bytes: &[u8],
-    edit: impl FnOnce(&mut Vec<(String, Dtype, Vec<usize>, Vec<u8>)>, &mut HashMap<String, String>),
-) -> Vec<u8> {
+fn rewrite(bytes: &[u8], edit: impl FnOnce(&mut Vec<(String, Dtype, Vec<usize>, Vec<u8>)>, &mut HashMap<String, String>)) -> Vec<u8> {
     let st = SafeTensors::deserialize(bytes).unwrap();
     let (_, meta) = SafeTensors::read_metadata(bytes).unwrap();
     let mut metadata = meta.metadata().clone().unwrap();
-    let mut tensors: Vec<_> =
-        st.tensors().into_iter().map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec())).collect();
+    let mut tensors: Vec<_> = st.tensors().into_iter().map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec())).collect();
     edit(&mut tensors, &mut metadata);
     let views = tensors.iter().map(|(n, d, s, data)| (n.clone(), TensorView::new(*d, s.clone(), data).unwrap()));
     safetensors::serialize(views, Some(metadata)).unwrap()
@@ -90,7 +86,10 @@ fn foreign_future_and_damaged_metadata_are_named() {
         })
     };
     let future = edit_header(&|h| h["version"] = 2.into());
-    assert_eq!(load(&future).unwrap_err().to_string(), "checkpoint format version 2 is newer than this build reads (up to 1); update the program");
+    assert_eq!(
+        load(&future).unwrap_err().to_string(),
+        "checkpoint format version 2 is newer than this build reads (up to 1); update the program"
+    );
     let garbled = edit_header(&|h| h["info"]["model"] = 3.into());
     assert!(matches!(load(&garbled).unwrap_err(), CheckpointError::Info(_)));
     let not_json = rewrite(&bytes, |_, meta| {

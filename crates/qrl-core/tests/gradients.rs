@@ -2,7 +2,9 @@
 //! against the textbook definition of a convolution.
 
 use qrl_core::circuit::Circuit;
-use qrl_core::layers::{relu_backward, relu_forward, tanh_pi_backward, tanh_pi_forward, CircuitGradient, Conv2d, ConvInput, Linear, PqcLayer};
+use qrl_core::layers::{
+    relu_backward, relu_forward, tanh_pi_backward, tanh_pi_forward, CircuitGradient, Conv2d, ConvInput, Linear, PqcLayer,
+};
 use qrl_core::model::{LatentActivation, ModelConfig, ModelError, QNetwork, OBS_LEN};
 use qrl_core::rng::Rng;
 
@@ -88,7 +90,10 @@ fn conv2d_forward_is_the_textbook_convolution() {
 
 /// A conv layer of the given geometry, a random input, and the gradients of the loss
 /// `<conv(input), r>` for a random `r`: (layer with its weight gradients, input, r, d/d input).
-fn conv_with_gradients(rng: &mut Rng, (h, w, c, out_c, k, s, batch): (usize, usize, usize, usize, usize, usize, usize)) -> (Conv2d, Vec<f32>, Vec<f32>, Vec<f32>) {
+fn conv_with_gradients(
+    rng: &mut Rng,
+    (h, w, c, out_c, k, s, batch): (usize, usize, usize, usize, usize, usize, usize),
+) -> (Conv2d, Vec<f32>, Vec<f32>, Vec<f32>) {
     let mut conv = Conv2d::new("c", (h, w, c), out_c, k, s, rng);
     let input = normals(rng, batch * h * w * c);
     let r = normals(rng, batch * conv.output_len());
@@ -149,7 +154,11 @@ fn conv2d_backward_over_pieces_matches_directional_differences() {
         probe.weight.value = along(&conv.weight.value, &d, -0.5);
         let minus = loss(&mut probe, &input);
         let analytic = dot(&conv.weight.grad, &d);
-        assert!(((plus - minus) - analytic).abs() < 1e-3 * analytic.abs().max(1.0), "{h}x{w}x{c} d/d weight: {analytic} vs {}", plus - minus);
+        assert!(
+            ((plus - minus) - analytic).abs() < 1e-3 * analytic.abs().max(1.0),
+            "{h}x{w}x{c} d/d weight: {analytic} vs {}",
+            plus - minus
+        );
     }
 }
 
@@ -193,10 +202,9 @@ fn activations_backward_match_finite_differences() {
     // Keep ReLU inputs away from its kink, where no difference quotient is meaningful.
     let x: Vec<f32> = normals(&mut rng, 50).into_iter().map(|v| if v.abs() < 0.1 { v + 0.3 } else { v }).collect();
     let r = normals(&mut rng, 50);
-    for (name, forward, backward) in [
-        ("relu", relu_forward as fn(&mut [f32]), relu_backward as fn(&[f32], &mut [f32])),
-        ("tanh_pi", tanh_pi_forward, tanh_pi_backward),
-    ] {
+    for (name, forward, backward) in
+        [("relu", relu_forward as fn(&mut [f32]), relu_backward as fn(&[f32], &mut [f32])), ("tanh_pi", tanh_pi_forward, tanh_pi_backward)]
+    {
         let mut y = x.clone();
         forward(&mut y);
         let mut g = r.clone();
@@ -251,7 +259,10 @@ fn check_model_direction(config: ModelConfig, groups: &[&str], tolerance: f64) {
     net.zero_grad();
     net.forward(&obs, batch).unwrap();
     let other_batch = net.backward(&obs[..OBS_LEN], &r);
-    assert!(matches!(other_batch, Err(ModelError::Observation { expected, got, batch: 2 }) if expected == 2 * OBS_LEN && got == OBS_LEN), "{other_batch:?}");
+    assert!(
+        matches!(other_batch, Err(ModelError::Observation { expected, got, batch: 2 }) if expected == 2 * OBS_LEN && got == OBS_LEN),
+        "{other_batch:?}"
+    );
     net.backward(&obs, &r).unwrap();
     let selected: Vec<usize> = (0..net.params().len()).filter(|&i| groups.contains(&net.params()[i].group())).collect();
     assert!(!selected.is_empty());
@@ -350,7 +361,6 @@ fn initialisation_follows_the_paper_and_the_seed() {
     assert_eq!(net.params()[0].value, again.params()[0].value);
     assert_ne!(net.params()[0].value, other.params()[0].value);
 }
-
 
 #[test]
 fn the_head_alone_gives_the_whole_models_q_values_and_bloch_vectors_agree() {

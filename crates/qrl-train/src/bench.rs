@@ -97,13 +97,10 @@ fn random_batch(rng: &mut Rng, size: usize) -> Batch {
 
 fn bench_model() -> Result<()> {
     let mut rng = Rng::seed(0);
-    let update = UpdateConfig {
-        gamma: 0.99,
-        reward_scale: 1.0,
-        learning_rates: LearningRates::uniform(2.5e-4),
-        adam: AdamConfig::default(),
-    };
-    let models = [("q-baseline", ModelConfig::hybrid(4, 4, 3)), ("c-baseline", ModelConfig::classical(4, 4, 3)), ("mnih", ModelConfig::mnih(3))];
+    let update =
+        UpdateConfig { gamma: 0.99, reward_scale: 1.0, learning_rates: LearningRates::uniform(2.5e-4), adam: AdamConfig::default() };
+    let models =
+        [("q-baseline", ModelConfig::hybrid(4, 4, 3)), ("c-baseline", ModelConfig::classical(4, 4, 3)), ("mnih", ModelConfig::mnih(3))];
     for (name, model) in models {
         let mut learner = Learner::from_config(model, 0, update.clone())?;
         for size in [32, 64] {
@@ -163,6 +160,9 @@ fn bench_env() -> Result<()> {
     let start = Instant::now();
     run.train(false)?;
     let rate = steps as f64 / start.elapsed().as_secs_f64();
-    println!("{}", json!({"name": "train_loop", "model": "q-baseline", "batch": 64, "train_every": 4, "steps_per_s": (rate * 10.0).round() / 10.0}));
+    println!(
+        "{}",
+        json!({"name": "train_loop", "model": "q-baseline", "batch": 64, "train_every": 4, "steps_per_s": (rate * 10.0).round() / 10.0})
+    );
     Ok(())
 }

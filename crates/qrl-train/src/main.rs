@@ -178,12 +178,18 @@ impl Overrides {
         int("epsilon_decay", self.epsilon_decay);
         int("log_every", self.log_every);
         int("checkpoint_every", self.checkpoint_every);
-        for (k, v) in [("model", &self.model), ("latent_activation", &self.latent_activation), ("circuit_gradient", &self.circuit_gradient)] {
+        for (k, v) in [("model", &self.model), ("latent_activation", &self.latent_activation), ("circuit_gradient", &self.circuit_gradient)]
+        {
             if let Some(v) = v {
                 t.insert(k.into(), Value::String(v.clone()));
             }
         }
-        for (k, v) in [("gamma", self.gamma), ("reward_scale", self.reward_scale), ("epsilon_start", self.epsilon_start), ("epsilon_end", self.epsilon_end)] {
+        for (k, v) in [
+            ("gamma", self.gamma),
+            ("reward_scale", self.reward_scale),
+            ("epsilon_start", self.epsilon_start),
+            ("epsilon_end", self.epsilon_end),
+        ] {
             if let Some(v) = v {
                 t.insert(k.into(), Value::Float(v));
             }

@@ -21,14 +21,13 @@ pub const LOCK_FILE: &str = "lock";
 /// first one's. The system lets go of the lock when the process ends, however it ends.
 pub fn lock_run_folder(dir: &Path) -> Result<File> {
     let path = dir.join(LOCK_FILE);
-    let file = File::options().create(true).truncate(false).write(true).open(&path).with_context(|| format!("opening {}", path.display()))?;
+    let file =
+        File::options().create(true).truncate(false).write(true).open(&path).with_context(|| format!("opening {}", path.display()))?;
     match file.try_lock() {
         Ok(()) => Ok(file),
-        Err(fs::TryLockError::WouldBlock) => anyhow::bail!(
-            "{} is in use: another trainer holds {}; stop it first, or choose another --out",
-            dir.display(),
-            path.display()
-        ),
+        Err(fs::TryLockError::WouldBlock) => {
+            anyhow::bail!("{} is in use: another trainer holds {}; stop it first, or choose another --out", dir.display(), path.display())
+        }
         Err(fs::TryLockError::Error(e)) => Err(e).with_context(|| format!("locking {}", path.display())),
     }
 }
@@ -67,13 +66,7 @@ pub type WriteReplay<'a> = &'a dyn Fn(&mut File) -> Result<()>;
 /// Writes a complete checkpoint folder for `step`; `write_replay` streams the replay memory into
 /// the given file when asked for. Older checkpoints keep their model and state but lose their
 /// replay file, the one large thing in them.
-pub fn save_checkpoint(
-    run: &Path,
-    step: u64,
-    model: &[u8],
-    state: &[u8],
-    write_replay: Option<WriteReplay>,
-) -> Result<PathBuf> {
+pub fn save_checkpoint(run: &Path, step: u64, model: &[u8], state: &[u8], write_replay: Option<WriteReplay>) -> Result<PathBuf> {
     let root = checkpoints_dir(run);
     fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
     let name = format!("step-{step:08}");
@@ -147,8 +140,11 @@ mod tests {
         assert_eq!(fs::read(second.join(MODEL_FILE)).unwrap(), b"m2");
         assert!(first.join(MODEL_FILE).exists() && !first.join(REPLAY_FILE).exists());
         assert!(second.join(REPLAY_FILE).exists());
-        let leftovers: Vec<_> =
-            fs::read_dir(checkpoints_dir(run.path())).unwrap().flatten().filter(|e| e.file_name().to_string_lossy().starts_with('.')).collect();
+        let leftovers: Vec<_> = fs::read_dir(checkpoints_dir(run.path()))
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
+            .collect();
         assert!(leftovers.is_empty());
     }
 

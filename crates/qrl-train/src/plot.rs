@@ -74,7 +74,11 @@ fn read_reference(path: &Path) -> Result<Reference> {
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').map(str::trim).collect();
     if !matches!(header[..], ["env_step", "mean"] | ["env_step", "mean", "sd"]) {
-        bail!("{}: a reference curve's first line must be `env_step,mean` or `env_step,mean,sd`, found {:?}", path.display(), header.join(","));
+        bail!(
+            "{}: a reference curve's first line must be `env_step,mean` or `env_step,mean,sd`, found {:?}",
+            path.display(),
+            header.join(",")
+        );
     }
     let mut points = Vec::new();
     for (i, line) in lines.enumerate() {
@@ -117,7 +121,12 @@ fn read_run(dir: &Path) -> Result<Curve> {
             _ => bail!("{} line {}: expected env_step and return in columns 2 and 3", csv_path.display(), i + 1),
         }
     }
-    Ok(Curve { setting: format!("{} {}", config.game, config.preset), game: config.game.name().into(), order: preset_order(&config.preset), episodes })
+    Ok(Curve {
+        setting: format!("{} {}", config.game, config.preset),
+        game: config.game.name().into(),
+        order: preset_order(&config.preset),
+        episodes,
+    })
 }
 
 /// Where a preset stands in the paper's table (SPEC.md): settings are drawn in that order.
@@ -167,7 +176,11 @@ pub fn run(args: PlotArgs) -> Result<()> {
         reference.points = reference.within(max_step);
     }
     let reference_returns = references.iter().flat_map(|r| r.points.iter().flat_map(|p| [p.1 - p.2, p.1 + p.2]));
-    let (lo, hi) = curves.iter().flat_map(|c| c.episodes.iter().map(|e| e.1)).chain(reference_returns).fold((f64::MAX, f64::MIN), |(a, b), r| (a.min(r), b.max(r)));
+    let (lo, hi) = curves
+        .iter()
+        .flat_map(|c| c.episodes.iter().map(|e| e.1))
+        .chain(reference_returns)
+        .fold((f64::MAX, f64::MIN), |(a, b), r| (a.min(r), b.max(r)));
     let pad = ((hi - lo) * 0.05).max(0.5);
 
     let root = BitMapBackend::new(&args.out, (1000, 600)).into_drawing_area();
@@ -201,7 +214,14 @@ pub fn run(args: PlotArgs) -> Result<()> {
     }
 
     // The paper's colours: the hybrid baseline blue, the classical reference grey.
-    let palette = [RGBColor(31, 119, 180), RGBColor(110, 110, 110), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(148, 103, 189), RGBColor(255, 127, 14)];
+    let palette = [
+        RGBColor(31, 119, 180),
+        RGBColor(110, 110, 110),
+        RGBColor(214, 39, 40),
+        RGBColor(44, 160, 44),
+        RGBColor(148, 103, 189),
+        RGBColor(255, 127, 14),
+    ];
     for (k, ((_, _, setting), runs)) in settings.iter().enumerate() {
         let color = palette[k % palette.len()];
         let window = args.window.unwrap_or(if runs[0].game == "breakout" { 250 } else { 10 });
@@ -235,7 +255,12 @@ pub fn run(args: PlotArgs) -> Result<()> {
             .label(format!("{setting}: mean of {} runs ± sd (window {window})", runs.len()))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.9)).border_style(BLACK).position(SeriesLabelPosition::LowerRight).draw()?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()?;
     root.present().with_context(|| format!("writing {}", args.out.display()))?;
     println!("wrote {}", args.out.display());
     Ok(())

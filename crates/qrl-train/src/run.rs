@@ -325,7 +325,12 @@ impl Run {
             format!("{:.1}", c.elapsed + self.session_start.elapsed().as_secs_f64()),
         ];
         let c = &self.counters;
-        let scalars = [("episode/return", c.episode_return), ("episode/mean_10", mean_10), ("episode/mean_100", mean_100), ("episode/length", c.episode_length as f64)];
+        let scalars = [
+            ("episode/return", c.episode_return),
+            ("episode/mean_10", mean_10),
+            ("episode/mean_100", mean_100),
+            ("episode/length", c.episode_length as f64),
+        ];
         let step = c.step;
         let logs = self.logs();
         logs.episodes.row(&row)?;
@@ -366,7 +371,14 @@ impl Run {
             format!("{elapsed:.1}"),
         ])?;
         let mut scalars = vec![("train/epsilon", epsilon), ("train/steps_per_s", steps_per_s)];
-        for (tag, v) in [("train/loss", loss), ("train/mean_max_q", max_q), ("latent/mean", latent[0]), ("latent/min", latent[1]), ("latent/max", latent[2]), ("features/active", active)] {
+        for (tag, v) in [
+            ("train/loss", loss),
+            ("train/mean_max_q", max_q),
+            ("latent/mean", latent[0]),
+            ("latent/min", latent[1]),
+            ("latent/max", latent[2]),
+            ("features/active", active),
+        ] {
             if !v.is_nan() {
                 scalars.push((tag, v));
             }
@@ -443,12 +455,16 @@ impl Run {
     fn restore(&mut self, dir: &Path) -> Result<()> {
         let bad = |what: String| anyhow!("cannot resume from {}: {what}", dir.display());
         let model = std::fs::read(dir.join(MODEL_FILE)).with_context(|| format!("reading {}", dir.join(MODEL_FILE).display()))?;
-        let (online, info) = checkpoint::load_expecting(&model, &self.config.model_config(), self.config.game.name())
-            .map_err(|e| bad(e.to_string()))?;
+        let (online, info) =
+            checkpoint::load_expecting(&model, &self.config.model_config(), self.config.game.name()).map_err(|e| bad(e.to_string()))?;
         let state = std::fs::read(dir.join(STATE_FILE)).with_context(|| format!("reading {}", dir.join(STATE_FILE).display()))?;
         let tensors = SafeTensors::deserialize(&state).map_err(|e| bad(format!("state file: {e}")))?;
         let (_, header) = SafeTensors::read_metadata(&state).map_err(|e| bad(format!("state file: {e}")))?;
-        let meta_json = header.metadata().as_ref().and_then(|m| m.get("qrl.trainer")).ok_or_else(|| bad("state file has no trainer metadata".into()))?;
+        let meta_json = header
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get("qrl.trainer"))
+            .ok_or_else(|| bad("state file has no trainer metadata".into()))?;
         let meta: StateMeta = serde_json::from_str(meta_json).map_err(|e| bad(format!("state metadata: {e}")))?;
         if meta.counters.step != info.step {
             return Err(bad(format!("model is at step {} but state at {}", info.step, meta.counters.step)));

@@ -14,8 +14,23 @@ fn ok(out: Output) -> String {
 
 /// A small Breakout run: random Breakout episodes are short, so it sees several.
 const SMALL: &[&str] = &[
-    "--game", "breakout", "--quiet", "--warmup-steps", "300", "--replay-capacity", "2000", "--batch-size", "8",
-    "--log-every", "200", "--checkpoint-every", "600", "--target-update", "400", "--epsilon-decay", "1000",
+    "--game",
+    "breakout",
+    "--quiet",
+    "--warmup-steps",
+    "300",
+    "--replay-capacity",
+    "2000",
+    "--batch-size",
+    "8",
+    "--log-every",
+    "200",
+    "--checkpoint-every",
+    "600",
+    "--target-update",
+    "400",
+    "--epsilon-decay",
+    "1000",
 ];
 
 fn small_run(dir: &Path, seed: &str, steps: &str) {
@@ -49,10 +64,12 @@ fn table(path: &Path, drop: &[&str]) -> Vec<Vec<String>> {
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let keep: Vec<usize> = (0..header.len()).filter(|&i| !drop.contains(&header[i])).collect();
-    lines.map(|l| {
-        let cells: Vec<&str> = l.split(',').collect();
-        keep.iter().map(|&i| cells[i].to_string()).collect()
-    }).collect()
+    lines
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| cells[i].to_string()).collect()
+        })
+        .collect()
 }
 
 fn episodes(dir: &Path) -> Vec<Vec<String>> {
@@ -66,7 +83,8 @@ fn train_rows(dir: &Path) -> Vec<Vec<String>> {
 #[test]
 fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     let root = tempfile::tempdir().unwrap();
-    let (whole, again, stopped, other) = (root.path().join("whole"), root.path().join("again"), root.path().join("stopped"), root.path().join("other"));
+    let (whole, again, stopped, other) =
+        (root.path().join("whole"), root.path().join("again"), root.path().join("stopped"), root.path().join("other"));
     small_run(&whole, "5", "1500");
     small_run(&again, "5", "1500");
     small_run(&other, "6", "1500");
@@ -90,12 +108,22 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     assert_eq!(episodes(&stopped), episodes(&whole), "resuming loses nothing and repeats nothing");
     assert_eq!(train_rows(&stopped), train_rows(&whole));
     let model = |d: &Path| std::fs::read(d.join("checkpoints/latest/model.safetensors")).unwrap();
-    let first_difference = |a: &[u8], b: &[u8]| a.iter().zip(b).position(|(x, y)| x != y).or((a.len() != b.len()).then_some(a.len().min(b.len())));
+    let first_difference =
+        |a: &[u8], b: &[u8]| a.iter().zip(b).position(|(x, y)| x != y).or((a.len() != b.len()).then_some(a.len().min(b.len())));
     assert_eq!(first_difference(&model(&again), &model(&whole)), None, "the same seed ends with the very same weights");
     assert_eq!(first_difference(&model(&stopped), &model(&whole)), None, "the resumed run ends with the very same weights");
     assert!(std::fs::read_dir(stopped.join("tensorboard")).unwrap().count() == 2, "a new event file per session");
 
-    let eval = ok(train(&["eval", "--checkpoint", whole.join("checkpoints/latest").to_str().unwrap(), "--episodes", "2", "--epsilon", "0.05", "--json"]));
+    let eval = ok(train(&[
+        "eval",
+        "--checkpoint",
+        whole.join("checkpoints/latest").to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--epsilon",
+        "0.05",
+        "--json",
+    ]));
     let value: serde_json::Value = serde_json::from_str(&eval).unwrap();
     assert_eq!(value["returns"].as_array().unwrap().len(), 2);
     assert_eq!((value["epsilon"].as_f64(), value["seed"].as_u64()), (Some(0.05), Some(0)), "the evaluation says how it was made");
@@ -103,7 +131,18 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
         assert!(value[key].is_number(), "{key}");
     }
     // Greedy, the emulator without sticky actions plays the same game every time; the cut is counted.
-    let greedy = ok(train(&["eval", "--checkpoint", whole.join("checkpoints/latest").to_str().unwrap(), "--episodes", "2", "--epsilon", "0", "--max-steps", "200", "--json"]));
+    let greedy = ok(train(&[
+        "eval",
+        "--checkpoint",
+        whole.join("checkpoints/latest").to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--epsilon",
+        "0",
+        "--max-steps",
+        "200",
+        "--json",
+    ]));
     let value: serde_json::Value = serde_json::from_str(&greedy).unwrap();
     assert_eq!(value["lengths"], serde_json::json!([200, 200]), "{greedy}");
     assert_eq!(value["returns"][0], value["returns"][1], "{greedy}");
@@ -162,7 +201,18 @@ fn a_recording_replays_the_observations_and_q_values_of_the_game() {
     small_run(&run, "8", "400");
     let file = root.path().join("game.qrlrec");
     let checkpoint = run.join("checkpoints/latest/model.safetensors");
-    let printed = ok(train(&["record", "--quiet", "--checkpoint", checkpoint.to_str().unwrap(), "--episodes", "2", "--epsilon", "0.1", "--out", file.to_str().unwrap()]));
+    let printed = ok(train(&[
+        "record",
+        "--quiet",
+        "--checkpoint",
+        checkpoint.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--epsilon",
+        "0.1",
+        "--out",
+        file.to_str().unwrap(),
+    ]));
     assert!(printed.contains("2 episodes"), "{printed}");
     let mut payload = Vec::new();
     flate2::read::GzDecoder::new(std::fs::File::open(&file).unwrap()).read_to_end(&mut payload).unwrap();
@@ -276,7 +326,8 @@ fn a_full_disk_stops_the_run_with_a_message_and_keeps_the_last_checkpoint() {
     assert_eq!(limited.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("model.safetensors") && stderr.contains("File too large"), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
-    let names: Vec<String> = std::fs::read_dir(run.join("checkpoints")).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    let names: Vec<String> =
+        std::fs::read_dir(run.join("checkpoints")).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
     assert!(names.iter().all(|n| !n.contains("tmp")), "a temporary checkpoint was left behind: {names:?}");
     assert!(!names.iter().any(|n| n == "step-00001200"), "{names:?}");
     assert_eq!(std::fs::read(run.join("checkpoints/latest/model.safetensors")).unwrap(), before, "latest is still step 600");
@@ -318,7 +369,11 @@ fn a_conv_stack_that_died_is_reported_once_and_the_run_goes_on() {
     assert_eq!(stderr.matches("warning").count(), 1, "said once a session: {stderr}");
     let text = std::fs::read_to_string(run.join("train.csv")).unwrap();
     let column = text.lines().next().unwrap().split(',').position(|c| c == "features_active").unwrap();
-    let active: Vec<(u64, f64)> = table(&run.join("train.csv"), &[]).iter().filter(|r| !r[column].is_empty()).map(|r| (r[0].parse().unwrap(), r[column].parse().unwrap())).collect();
+    let active: Vec<(u64, f64)> = table(&run.join("train.csv"), &[])
+        .iter()
+        .filter(|r| !r[column].is_empty())
+        .map(|r| (r[0].parse().unwrap(), r[column].parse().unwrap()))
+        .collect();
     assert!(active.iter().all(|&(step, share)| (step <= 600) == (share > 0.0)), "features_active in train.csv: {active:?}");
     assert_eq!(active.len(), 6, "one row every 200 steps once updates begin at 300: {active:?}");
 }

@@ -155,7 +155,11 @@ impl Model {
     /// other inputs held at `features`. Returns `[resolution, resolution, actions]`.
     #[wasm_bindgen(js_name = qSurface)]
     pub fn q_surface(&mut self, features: &[f32], i: usize, j: usize, low: f32, high: f32, resolution: usize) -> Result<Vec<f32>, JsError> {
-        if i >= features.len() || j >= features.len() || !(2..=128).contains(&resolution) || !(low.is_finite() && high.is_finite() && low < high) {
+        if i >= features.len()
+            || j >= features.len()
+            || !(2..=128).contains(&resolution)
+            || !(low.is_finite() && high.is_finite() && low < high)
+        {
             return Err(JsError::new("q_surface: inputs out of range"));
         }
         let n = resolution * resolution;
@@ -387,7 +391,8 @@ impl FineTuner {
     #[wasm_bindgen(constructor)]
     pub fn new(model: &Model, replay: &Replay, settings: JsValue) -> Result<FineTuner, JsError> {
         model.check_compatible(replay)?;
-        let s: FineTuneSettings = serde_wasm_bindgen::from_value(settings).map_err(|e| JsError::new(&format!("fine-tune settings: {e}")))?;
+        let s: FineTuneSettings =
+            serde_wasm_bindgen::from_value(settings).map_err(|e| JsError::new(&format!("fine-tune settings: {e}")))?;
         let check = |ok: bool, what: &str| if ok { Ok(()) } else { Err(JsError::new(what)) };
         check((1..=256).contains(&s.batch_size), "batch size must be between 1 and 256")?;
         check(s.reward_scale > 0.0 && s.reward_scale.is_finite(), "reward scale must be positive")?;

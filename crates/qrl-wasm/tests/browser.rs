@@ -184,7 +184,11 @@ fn fine_tuning_in_wasm_runs_the_trainers_update_and_saves_a_loadable_checkpoint(
     let later: Progress = serde_wasm_bindgen::from_value(tuner.step(3).unwrap()).unwrap();
     assert_eq!((first.updates, later.updates), (3, 6));
     assert!(first.loss.is_finite() && later.loss.is_finite());
-    assert!(first.active_features > 0.0 && first.active_features < 1.0, "a trained model's conv stack is partly open: {}", first.active_features);
+    assert!(
+        first.active_features > 0.0 && first.active_features < 1.0,
+        "a trained model's conv stack is partly open: {}",
+        first.active_features
+    );
     let mut tuned = Model::from_checkpoint(&tuner.checkpoint()).unwrap();
     let mut original = Model::from_checkpoint(BREAKOUT_CHECKPOINT).unwrap();
     let observation = vec![7u8; 84 * 84 * 4];
