@@ -12,6 +12,7 @@ use qrl_core::model::{LatentActivation, ModelConfig, ModelKind};
 use qrl_core::observation::Preprocessing;
 use qrl_core::optim::{AdamConfig, LearningRates};
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 use toml::{Table, Value};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -171,7 +172,20 @@ impl TrainConfig {
         config.validate()?;
         Ok(config)
     }
+
+    /// The config of the run in `dir`, which a folder without one is told it is not.
+    pub fn read_run(dir: &Path) -> Result<Self> {
+        let path = dir.join(RUN_CONFIG_FILE);
+        if !path.exists() {
+            bail!("{} is not a run folder: it has no {RUN_CONFIG_FILE}", dir.display());
+        }
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        Self::from_toml(&text).with_context(|| format!("{} is not a valid run config", path.display()))
+    }
 }
+
+/// The resolved config a run folder keeps.
+pub const RUN_CONFIG_FILE: &str = "config.toml";
 
 /// The rows of the paper's table (appendix F), plus `mnih`: (name, overrides).
 pub const PRESETS: &[(&str, &str)] = &[

@@ -50,6 +50,14 @@ pub fn explore(rng: &mut Rng, epsilon: f64) -> Option<usize> {
     (rng.uniform() < epsilon).then(|| rng.below(ACTIONS.len()))
 }
 
+/// Refuses a count of 0, which would leave nothing to report or to replay.
+pub fn at_least_one(flag: &str, value: u64) -> Result<()> {
+    if value == 0 {
+        anyhow::bail!("{flag} must be at least 1");
+    }
+    Ok(())
+}
+
 /// A checkpoint's model and game, for playing with `epsilon`-greedy actions.
 pub fn open_player(checkpoint: &Path, epsilon: f64) -> Result<(QNetwork, checkpoint::CheckpointInfo, Game)> {
     if !(0.0..=1.0).contains(&epsilon) {
@@ -61,6 +69,8 @@ pub fn open_player(checkpoint: &Path, epsilon: f64) -> Result<(QNetwork, checkpo
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
+    at_least_one("--episodes", args.episodes as u64)?;
+    at_least_one("--max-steps", args.max_steps)?;
     let (mut net, info, game) = open_player(&args.checkpoint, args.epsilon)?;
     let mut env = AtariEnv::new(game, args.seed)?;
     let mut rng = Rng::stream(args.seed, "eval");

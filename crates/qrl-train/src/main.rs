@@ -231,9 +231,7 @@ impl Overrides {
 fn train(args: TrainArgs) -> Result<()> {
     let flags = args.overrides.layer(args.steps, args.seed);
     let (config, dir, resume) = if let Some(dir) = &args.resume {
-        let path = dir.join("config.toml");
-        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-        let mut config = config::TrainConfig::from_toml(&text).with_context(|| format!("{} is not a valid run config", path.display()))?;
+        let mut config = config::TrainConfig::read_run(dir)?;
         if !flags.is_empty() {
             let only_steps = flags.keys().all(|k| k == "total_steps");
             if !only_steps {

@@ -107,9 +107,7 @@ struct Curve {
 }
 
 fn read_run(dir: &Path) -> Result<Curve> {
-    let config_path = dir.join("config.toml");
-    let text = std::fs::read_to_string(&config_path).with_context(|| format!("reading {}", config_path.display()))?;
-    let config = crate::config::TrainConfig::from_toml(&text).with_context(|| format!("{} is not a run config", config_path.display()))?;
+    let config = crate::config::TrainConfig::read_run(dir)?;
     let csv_path = dir.join("episodes.csv");
     let csv = std::fs::read_to_string(&csv_path).with_context(|| format!("reading {}", csv_path.display()))?;
     let mut episodes = Vec::new();

@@ -1,6 +1,6 @@
 //! `train record`: play episodes with a checkpoint and write a recording for the playground.
 
-use crate::eval::{explore, open_player};
+use crate::eval::{at_least_one, explore, open_player};
 use anyhow::Result;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -35,6 +35,8 @@ pub struct RecordArgs {
 }
 
 pub fn run(args: RecordArgs) -> Result<()> {
+    at_least_one("--episodes", args.episodes as u64)?;
+    at_least_one("--max-steps", args.max_steps as u64)?;
     let (mut net, info, game) = open_player(&args.checkpoint, args.epsilon)?;
     let mut env = AtariEnv::new(game, args.seed)?;
     env.start_recording();

@@ -152,7 +152,7 @@ impl Run {
     pub fn open(config: TrainConfig, dir: &Path, resume: bool) -> Result<Self> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating the run folder {}", dir.display()))?;
         let lock = persist::lock_run_folder(dir)?;
-        let config_path = dir.join("config.toml");
+        let config_path = dir.join(crate::config::RUN_CONFIG_FILE);
         if !resume && config_path.exists() {
             bail!("{} already holds a run: resume it with --resume {0}, or choose another --out", dir.display());
         }

@@ -184,12 +184,31 @@ fn bad_runs_exit_2_with_a_message() {
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("seed 2147483648 is too large"), "{stderr}");
     assert!(!refused.join("config.toml").exists(), "a refused run leaves no config that would block the next try");
-    let out = train(&["--resume", dir.path().join("nothing").to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("config.toml"));
-    let out = train(&["eval", "--checkpoint", config.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("not a readable checkpoint"), "{}", String::from_utf8_lossy(&out.stderr));
+    let not_a_run = dir.path().to_str().unwrap();
+    let plot = dir.path().join("plot.png");
+    let checkpoint = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../web/assets/pong.safetensors");
+    let (checkpoint, recording) = (checkpoint.to_str().unwrap(), dir.path().join("empty.qrlrec"));
+    for (args, message) in [
+        (vec!["--resume", not_a_run], format!("{not_a_run} is not a run folder: it has no config.toml")),
+        (vec!["plot", not_a_run, "--out", plot.to_str().unwrap()], format!("{not_a_run} is not a run folder: it has no config.toml")),
+        (vec!["eval", "--checkpoint", config.to_str().unwrap()], "not a readable checkpoint".into()),
+        (vec!["eval", "--checkpoint", checkpoint, "--episodes", "0"], "--episodes must be at least 1".into()),
+        (vec!["eval", "--checkpoint", checkpoint, "--max-steps", "0"], "--max-steps must be at least 1".into()),
+        (
+            vec!["record", "--checkpoint", checkpoint, "--episodes", "0", "--out", recording.to_str().unwrap()],
+            "--episodes must be at least 1".into(),
+        ),
+        (
+            vec!["record", "--checkpoint", checkpoint, "--max-steps", "0", "--out", recording.to_str().unwrap()],
+            "--max-steps must be at least 1".into(),
+        ),
+    ] {
+        let out = train(&args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(&message), "{args:?}: {stderr}");
+    }
+    assert!(!plot.exists() && !recording.exists(), "a refused command writes nothing");
 }
 
 #[test]
