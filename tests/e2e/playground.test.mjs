@@ -74,6 +74,37 @@ test("the page shows the native model's Q-values on every frame it replays", asy
   bloch.forEach((z) => assert.ok(Math.abs(z) <= 1));
 });
 
+// What the conv panel's canvases show: grey pixels are map cells (the gaps between tiles are bluish).
+async function convPixels() {
+  return page.$$eval("canvas.conv", (canvases) => canvases.map((c) => {
+    const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
+    const cells = [];
+    for (let p = 0; p < d.length; p += 4) if (d[p] === d[p + 1] && d[p + 1] === d[p + 2]) cells.push(d[p]);
+    return { layer: c.dataset.layer, width: c.width, height: c.height, cells, caption: c.nextElementSibling.textContent };
+  }));
+}
+
+test("the conv panel draws every feature map of every layer on each frame", async () => {
+  await goTo(60);
+  const shown = await convPixels();
+  const layers = [["conv1", 32, 20], ["conv2", 64, 9], ["conv3", 64, 7]];
+  assert.deepEqual(shown.map((m) => m.layer), layers.map(([name]) => name));
+  for (const [[name, channels, side], map] of layers.map((l, i) => [l, shown[i]])) {
+    const rows = Math.ceil(channels / 8);
+    assert.deepEqual([map.width, map.height], [8 * (side + 1) - 1, rows * (side + 1) - 1], name);
+    assert.equal(map.cells.length, channels * side * side, `${name}: one cell per value`);
+    const caption = map.caption.match(new RegExp(`^${name}: ${channels} maps of ${side}×${side} · (\\d+)% above zero · largest ([\\d.e+-]+)$`));
+    assert.ok(caption, `${name} caption: ${map.caption}`);
+    // The largest value is white; a lit cell is a value above zero (one below 1/510² of the largest rounds to black).
+    assert.equal(Math.max(...map.cells), 255, name);
+    const lit = map.cells.filter((v) => v > 0).length / map.cells.length;
+    assert.ok(lit > 0 && lit <= Number(caption[1]) / 100 + 0.005, `${name}: ${lit} of the cells lit, ${caption[1]}% above zero`);
+  }
+  await goTo(61);
+  const next = await convPixels();
+  assert.notDeepEqual(next[0].cells, shown[0].cells, "the next frame's maps differ");
+});
+
 test("a closed panel is skipped, and shows the current frame when opened again", async () => {
   const native = await nativeRecording("pong.qrlrec");
   await goTo(30);

@@ -128,6 +128,32 @@ fn check_observations(observations: &[u8], batch: usize) -> Result<(), ModelErro
     }
 }
 
+/// One conv layer's output: `values` is `[batch, height, width, channels]` (NHWC, as the layers compute it).
+#[derive(Debug, Clone, Copy)]
+pub struct ConvActivations<'a> {
+    pub name: &'static str,
+    pub height: usize,
+    pub width: usize,
+    pub channels: usize,
+    pub values: &'a [f32],
+}
+
+impl ConvActivations<'_> {
+    /// Values per sample.
+    pub fn len(&self) -> usize {
+        self.height * self.width * self.channels
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Sample `b`'s values.
+    pub fn sample(&self, b: usize) -> &[f32] {
+        &self.values[b * self.len()..(b + 1) * self.len()]
+    }
+}
+
 /// A Q-network with its activations of the last forward pass (what backward and the playground read).
 #[derive(Debug, Clone)]
 pub struct QNetwork {
@@ -350,6 +376,13 @@ impl QNetwork {
     /// The last forward pass's conv stack output `[batch, 3136]` (what `pre` reads).
     pub fn features(&self) -> &[f32] {
         &self.a3
+    }
+
+    /// The last forward pass's output of each conv layer after its ReLU, for looking inside the stack.
+    pub fn conv_activations(&self) -> [ConvActivations<'_>; 3] {
+        let layer =
+            |name, conv: &Conv2d, values| ConvActivations { name, height: conv.out_h, width: conv.out_w, channels: conv.out_c, values };
+        [layer("conv1", &self.conv1, &self.a1[..]), layer("conv2", &self.conv2, &self.a2[..]), layer("conv3", &self.conv3, &self.a3[..])]
     }
 
     pub fn batch(&self) -> usize {

@@ -378,3 +378,39 @@ fn the_head_alone_gives_the_whole_models_q_values_and_bloch_vectors_agree() {
         assert_eq!(net.forward_head(&features, 2).unwrap(), q, "{:?}", config.kind);
     }
 }
+
+#[test]
+fn the_conv_activations_shown_are_each_layer_applied_by_definition() {
+    let mut rng = Rng::seed(13);
+    let batch = 2;
+    let obs: Vec<u8> = (0..batch * OBS_LEN).map(|_| rng.below(256) as u8).collect();
+    let mut net = QNetwork::new(ModelConfig::hybrid(4, 4, 3), 4).unwrap();
+    // Biases of both signs, so that every layer has live and dead outputs.
+    for p in net.params_mut().into_iter().filter(|p| p.name.ends_with(".bias")) {
+        p.value = normals(&mut rng, p.value.len()).iter().map(|v| 0.05 * v).collect();
+    }
+    net.forward(&obs, batch).unwrap();
+    let layers = net.conv_activations();
+    let shapes: Vec<_> = layers.iter().map(|l| (l.name, l.height, l.width, l.channels)).collect();
+    assert_eq!(shapes, [("conv1", 20, 20, 32), ("conv2", 9, 9, 64), ("conv3", 7, 7, 64)]);
+    let weights = |name: &str| net.params().into_iter().find(|p| p.name == name).unwrap().value.clone();
+    // Each layer is checked on the model's own input to it, so errors do not compound.
+    let mut input: Vec<f32> = obs.iter().map(|&b| b as f32 / 255.0).collect();
+    let (mut in_h, mut in_w, mut in_c) = (84, 84, 4);
+    for (layer, (kernel, stride)) in layers.iter().zip([(8, 4), (4, 2), (3, 1)]) {
+        let mut conv = Conv2d::new("c", (in_h, in_w, in_c), layer.channels, kernel, stride, &mut rng);
+        conv.weight.value = weights(&format!("{}.weight", layer.name));
+        conv.bias.value = weights(&format!("{}.bias", layer.name));
+        let expected = textbook_conv(&conv, &input, batch);
+        assert_eq!(layer.values.len(), expected.len());
+        assert_eq!(layer.sample(1), &layer.values[layer.len()..]);
+        let live = layer.values.iter().filter(|&&v| v > 0.0).count();
+        assert!(live > 0 && live < layer.values.len(), "{}: {live} of {} live", layer.name, layer.values.len());
+        for (i, (&got, &want)) in layer.values.iter().zip(&expected).enumerate() {
+            let want = want.max(0.0);
+            assert!((got as f64 - want).abs() < 1e-4 * (1.0 + want.abs()), "{} output {i}: {got} vs {want}", layer.name);
+        }
+        input = layer.values.to_vec();
+        (in_h, in_w, in_c) = (layer.height, layer.width, layer.channels);
+    }
+}

@@ -32,6 +32,7 @@ fn stored_parity_values_are_what_the_native_build_computes() {
             "q_values": q,
             "latent": net.latent(),
             "expectations": net.expectations().unwrap(),
+            "conv_maps": conv_summaries(&net),
         });
         std::fs::write(&expected, serde_json::to_string_pretty(&values).unwrap()).unwrap();
     }
@@ -42,4 +43,29 @@ fn stored_parity_values_are_what_the_native_build_computes() {
     assert_eq!(q, stored_q, "the native build no longer computes the stored values: rewrite the fixture");
     let stored_latent: Vec<f32> = serde_json::from_value(stored["latent"].clone()).unwrap();
     assert_eq!(net.latent(), &stored_latent[..]);
+    // JSON keeps f64s to about 1e-15.
+    let (computed, stored) = (conv_summaries(&net), &stored["conv_maps"]);
+    assert_eq!(stored.as_array().map(Vec::len), Some(3), "the fixture has the three conv layers");
+    for (layer, want) in computed.as_array().unwrap().iter().zip(stored.as_array().unwrap()) {
+        assert_eq!(layer["name"], want["name"]);
+        for key in ["max", "active", "sum"] {
+            let (a, b) = (layer[key].as_f64().unwrap(), want[key].as_f64().unwrap());
+            assert!((a - b).abs() <= 1e-12 * b.abs(), "{} {key}: {a} vs stored {b}", layer["name"]);
+        }
+    }
+}
+
+/// Each conv layer's output on the observation, in three numbers the browser test compares:
+/// the largest value, the share above zero and the sum.
+fn conv_summaries(net: &QNetwork) -> Value {
+    let layers = net.conv_activations().map(|layer| {
+        let values = layer.sample(0);
+        json!({
+            "name": layer.name,
+            "max": values.iter().fold(0.0f32, |m, &v| m.max(v)),
+            "active": values.iter().filter(|&&v| v > 0.0).count() as f64 / values.len() as f64,
+            "sum": values.iter().map(|&v| v as f64).sum::<f64>(),
+        })
+    });
+    json!(layers)
 }

@@ -120,6 +120,35 @@ impl Model {
         self.net.expectations().map(<[f64]>::to_vec).unwrap_or_default()
     }
 
+    /// The last forward pass's conv layers after their ReLU, for its first observation: an array of
+    /// `{name, height, width, channels, values, max, active}`, `values` a Float32Array of
+    /// `height x width x channels` (channels innermost), `active` the share of values above zero.
+    #[wasm_bindgen(js_name = convMaps)]
+    pub fn conv_maps(&self) -> Result<js_sys::Array, JsError> {
+        if self.net.batch() == 0 {
+            return Err(JsError::new("no forward pass yet: call analyze or forward first"));
+        }
+        let set = |object: &js_sys::Object, key: &str, value: JsValue| {
+            js_sys::Reflect::set(object, &key.into(), &value).map_err(|_| JsError::new("cannot build the conv maps object"))
+        };
+        let maps = js_sys::Array::new();
+        for layer in self.net.conv_activations() {
+            let values = layer.sample(0);
+            let max = values.iter().fold(0.0f32, |m, &v| m.max(v));
+            let active = values.iter().filter(|&&v| v > 0.0).count() as f64 / values.len() as f64;
+            let map = js_sys::Object::new();
+            set(&map, "name", layer.name.into())?;
+            set(&map, "height", layer.height.into())?;
+            set(&map, "width", layer.width.into())?;
+            set(&map, "channels", layer.channels.into())?;
+            set(&map, "values", js_sys::Float32Array::from(values).into())?;
+            set(&map, "max", max.into())?;
+            set(&map, "active", active.into())?;
+            maps.push(&map);
+        }
+        Ok(maps)
+    }
+
     /// The model as checkpoint bytes, loadable by `train eval` and by this page.
     pub fn checkpoint(&self) -> Vec<u8> {
         checkpoint::save(&self.net, &self.info)

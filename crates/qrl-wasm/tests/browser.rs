@@ -79,6 +79,15 @@ struct Parity {
     q_values: Vec<f64>,
     latent: Vec<f64>,
     expectations: Vec<f64>,
+    conv_maps: Vec<ConvSummary>,
+}
+
+#[derive(Deserialize)]
+struct ConvSummary {
+    name: String,
+    max: f64,
+    active: f64,
+    sum: f64,
 }
 
 #[wasm_bindgen_test]
@@ -86,12 +95,26 @@ fn a_checkpoint_gives_the_native_q_values_in_the_browser() {
     let parity: Parity = serde_json::from_str(PARITY_VALUES).unwrap();
     let mut model = Model::from_checkpoint(PARITY_CHECKPOINT).unwrap();
     assert_eq!(model.parameter_count(), 128_251);
+    assert!(model.conv_maps().is_err(), "no conv maps before a forward pass");
     let observation: Vec<u8> = (0..84 * 84 * 4).map(|i| (i * 31 % 251) as u8).collect();
     let q: Vec<f64> = model.forward(&observation).unwrap().into_iter().map(f64::from).collect();
     let latent: Vec<f64> = model.latent().into_iter().map(f64::from).collect();
     assert!(max_abs_diff(&q, &parity.q_values) <= 1e-5, "{q:?} vs native {:?}", parity.q_values);
     assert!(max_abs_diff(&latent, &parity.latent) <= 1e-5);
     assert!(max_abs_diff(&model.expectations(), &parity.expectations) <= 1e-5);
+    let maps = model.conv_maps().unwrap();
+    assert_eq!(maps.length(), 3);
+    for (map, native) in maps.iter().zip(&parity.conv_maps) {
+        let get = |key: &str| js_sys::Reflect::get(&map, &key.into()).unwrap();
+        let values: Vec<f32> = js_sys::Float32Array::from(get("values")).to_vec();
+        let shape = [get("height"), get("width"), get("channels")].map(|v| v.as_f64().unwrap() as usize);
+        assert_eq!(values.len(), shape.iter().product::<usize>(), "{}", native.name);
+        assert_eq!(get("name").as_string().unwrap(), native.name);
+        let sum: f64 = values.iter().map(|&v| v as f64).sum();
+        assert!((sum - native.sum).abs() <= 1e-5 * native.sum, "{}: sum {sum} vs native {}", native.name, native.sum);
+        assert!((get("max").as_f64().unwrap() - native.max).abs() <= 1e-6, "{}", native.name);
+        assert!((get("active").as_f64().unwrap() - native.active).abs() <= 1e-3, "{}", native.name);
+    }
     // What the page would download loads again to the same model.
     let mut again = Model::from_checkpoint(&model.checkpoint()).unwrap();
     assert_eq!(again.forward(&observation).unwrap(), model.forward(&observation).unwrap());
