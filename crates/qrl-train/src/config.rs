@@ -60,6 +60,11 @@ pub struct TrainConfig {
 
     /// Write a row of train.csv every this many environment steps.
     pub log_every: u64,
+    /// Write the latent features of the current observation to latent.csv every this many
+    /// environment steps (the paper's appendix H samples them every 10,000). Runs begun before
+    /// the key existed read the default.
+    #[serde(default = "default_latent_every")]
+    pub latent_every: u64,
     /// Write a checkpoint (and the state to resume from) every this many environment steps.
     pub checkpoint_every: u64,
     /// Keep the replay memory with each checkpoint, so that a resumed run continues exactly.
@@ -95,6 +100,7 @@ impl TrainConfig {
             lr: LearningRates::uniform(2.5e-4),
             adam: AdamConfig::default(),
             log_every: 1_000,
+            latent_every: default_latent_every(),
             checkpoint_every: 50_000,
             save_replay: true,
         }
@@ -132,6 +138,7 @@ impl TrainConfig {
             ("target_update", self.target_update),
             ("epsilon_decay", self.epsilon_decay),
             ("log_every", self.log_every),
+            ("latent_every", self.latent_every),
             ("checkpoint_every", self.checkpoint_every),
             ("batch_size", self.batch_size as u64),
             ("replay_capacity", self.replay_capacity as u64),
@@ -182,6 +189,10 @@ impl TrainConfig {
         let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
         Self::from_toml(&text).with_context(|| format!("{} is not a valid run config", path.display()))
     }
+}
+
+fn default_latent_every() -> u64 {
+    10_000
 }
 
 /// The resolved config a run folder keeps.

@@ -9,5 +9,6 @@ pub mod eval;
 pub mod logs;
 pub mod persist;
 pub mod plot;
+pub mod plot_latent;
 pub mod record;
 pub mod run;

@@ -147,6 +147,8 @@ struct Overrides {
     #[arg(long)]
     log_every: Option<u64>,
     #[arg(long)]
+    latent_every: Option<u64>,
+    #[arg(long)]
     checkpoint_every: Option<u64>,
     /// Keep the replay memory with checkpoints (true or false)
     #[arg(long)]
@@ -177,6 +179,7 @@ impl Overrides {
         int("target_update", self.target_update);
         int("epsilon_decay", self.epsilon_decay);
         int("log_every", self.log_every);
+        int("latent_every", self.latent_every);
         int("checkpoint_every", self.checkpoint_every);
         for (k, v) in [("model", &self.model), ("latent_activation", &self.latent_activation), ("circuit_gradient", &self.circuit_gradient)]
         {

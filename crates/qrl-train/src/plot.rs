@@ -3,7 +3,8 @@
 //! across several runs of one setting the mean of their rolling means with a one-standard-
 //! deviation band. Settings come in the order of the paper's table, coloured as its figures
 //! (the first blue, the second grey), and published curves (`--reference`, e.g. the paper's
-//! own in `results/paper/`) can be drawn under them, dashed.
+//! own in `results/paper/`) can be drawn under them, dashed. `--latent` draws the other figure
+//! of training the paper shows, the latent features' distributions (see `plot_latent`).
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -33,6 +34,10 @@ pub struct PlotArgs {
     /// iterations of 4 environment steps (TF-Agents' train-step axis) in environment steps
     #[arg(long, default_value_t = 1.0, value_parser = positive_scale)]
     reference_step_scale: f64,
+    /// Draw the distributions of the latent features the runs sampled during training
+    /// (latent.csv: the paper's appendix H), one panel per run, instead of the returns
+    #[arg(long, conflicts_with_all = ["window", "reference"])]
+    latent: bool,
 }
 
 fn positive_scale(text: &str) -> Result<f64, String> {
@@ -158,6 +163,9 @@ fn band_outline(points: &[(f64, f64, f64)]) -> Vec<(f64, f64)> {
 }
 
 pub fn run(args: PlotArgs) -> Result<()> {
+    if args.latent {
+        return crate::plot_latent::run(&args.runs, &args.out, args.title.as_deref());
+    }
     let curves: Vec<Curve> = args.runs.iter().map(|d| read_run(d)).collect::<Result<_>>()?;
     if curves.iter().all(|c| c.episodes.is_empty()) {
         bail!("no run has finished an episode yet");

@@ -4,8 +4,9 @@
 //! epsilon-greedily, learns from a minibatch every `train_every` steps and refreshes the target
 //! network every `target_update` steps. Every episode is a row of `episodes.csv`, every
 //! `log_every` steps a row of `train.csv`, both also as TensorBoard scalars; every
-//! `checkpoint_every` steps (and at the end) a checkpoint holds all a resumed run needs to go on
-//! exactly as if it had never stopped.
+//! `latent_every` steps the latent features of the current observation, a row of `latent.csv`
+//! (the paper's appendix H); every `checkpoint_every` steps (and at the end) a checkpoint holds
+//! all a resumed run needs to go on exactly as if it had never stopped.
 
 use crate::config::TrainConfig;
 use crate::logs::{truncate_after, Events, Table};
@@ -15,7 +16,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use qrl_atari::{AtariEnv, EnvState};
 use qrl_core::checkpoint::{self, CheckpointInfo};
 use qrl_core::dqn::{Batch, Learner, ReplayMemory};
-use qrl_core::model::{greedy, OBS_LEN};
+use qrl_core::model::{greedy, ModelKind, OBS_LEN};
 use qrl_core::observation::{FrameStack, FRAME_LEN};
 use qrl_core::rng::Rng;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -118,17 +119,42 @@ pub struct Run {
 struct Logs {
     episodes: Table,
     train: Table,
+    /// None for a model without latent features (`mnih`).
+    latent: Option<Table>,
     events: Events,
 }
 
+/// The tables of a run folder and the column of each that holds the environment step.
+const TABLES: [(&str, usize); 3] = [("episodes.csv", 1), ("train.csv", 0), ("latent.csv", 0)];
+
+/// `latent.csv`'s columns: the step, then one per latent feature.
+fn latent_columns(features: usize) -> Vec<String> {
+    std::iter::once("env_step".to_string()).chain((0..features).map(|i| format!("latent_{i}"))).collect()
+}
+
 impl Logs {
-    fn open(dir: &Path, resumed_at: Option<u64>) -> Result<Self> {
+    fn open(dir: &Path, resumed_at: Option<u64>, latent_features: usize) -> Result<Self> {
+        let latent = latent_columns(latent_features);
+        let latent: Vec<&str> = latent.iter().map(String::as_str).collect();
         Ok(Self {
             episodes: Table::open(&dir.join("episodes.csv"), &EPISODE_COLUMNS)?,
             train: Table::open(&dir.join("train.csv"), &TRAIN_COLUMNS)?,
+            latent: (latent_features > 0).then(|| Table::open(&dir.join("latent.csv"), &latent)).transpose()?,
             events: Events::create(&dir.join("tensorboard"), resumed_at)?,
         })
     }
+}
+
+/// Cuts every table of the run folder back to `step`; returns the episodes kept.
+fn truncate_tables(dir: &Path, step: u64) -> Result<usize> {
+    let mut episodes = 0;
+    for (name, step_column) in TABLES {
+        let kept = truncate_after(&dir.join(name), step_column, step)?;
+        if name == "episodes.csv" {
+            episodes = kept;
+        }
+    }
+    Ok(episodes)
 }
 
 /// Said once per session when a whole logging interval of updates saw no live conv feature: the
@@ -184,15 +210,16 @@ impl Run {
             Some(checkpoint) => run.restore(&checkpoint)?,
             None => {
                 // Nothing to continue from: start over, dropping rows a killed first session left.
-                truncate_after(&dir.join("episodes.csv"), 1, 0)?;
-                truncate_after(&dir.join("train.csv"), 0, 0)?;
+                truncate_tables(dir, 0)?;
                 let first = run.env.reset().to_vec();
                 run.stack.reset(&first);
                 run.replay.start_episode(&first);
             }
         }
         let resumed_at = (run.counters.step > 0).then_some(run.counters.step);
-        run.logs = Some(Logs::open(dir, resumed_at)?);
+        let model = run.config.model_config();
+        let latent_features = if model.kind == ModelKind::Mnih { 0 } else { model.latent_features() };
+        run.logs = Some(Logs::open(dir, resumed_at, latent_features)?);
         Ok(run)
     }
 
@@ -287,6 +314,9 @@ impl Run {
                 }
                 self.log_interval(&mut interval, epsilon)?;
             }
+            if step.is_multiple_of(config.latent_every) {
+                self.log_latent(step)?;
+            }
             if step.is_multiple_of(config.checkpoint_every) || step == config.total_steps {
                 bar.set_message(format!("{}  saving checkpoint", self.status(epsilon)));
                 self.checkpoint()?;
@@ -341,6 +371,18 @@ impl Run {
         self.stack.reset(&first);
         self.replay.start_episode(&first);
         Ok(())
+    }
+
+    /// A row of latent.csv: the online network's latent features of the current observation.
+    fn log_latent(&mut self, step: u64) -> Result<()> {
+        if self.logs().latent.is_none() {
+            return Ok(());
+        }
+        self.stack.observation(&mut self.observation);
+        self.learner.online.forward(&self.observation, 1)?;
+        let row: Vec<String> =
+            std::iter::once(step.to_string()).chain(self.learner.online.latent().iter().map(|v| format!("{v:.6}"))).collect();
+        self.logs().latent.as_mut().expect("checked above").row(&row)
     }
 
     fn log_interval(&mut self, interval: &mut Interval, epsilon: f64) -> Result<()> {
@@ -527,8 +569,7 @@ impl Run {
         self.sample = meta.sample;
         self.counters = meta.counters;
         let step = self.counters.step;
-        let episodes = truncate_after(&self.dir.join("episodes.csv"), 1, step)?;
-        truncate_after(&self.dir.join("train.csv"), 0, step)?;
+        let episodes = truncate_tables(&self.dir, step)?;
         if episodes as u64 != self.counters.episodes {
             eprintln!("note: episodes.csv holds {episodes} episodes up to step {step}, the checkpoint counted {}", self.counters.episodes);
         }

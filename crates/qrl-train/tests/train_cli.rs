@@ -25,6 +25,8 @@ const SMALL: &[&str] = &[
     "8",
     "--log-every",
     "200",
+    "--latent-every",
+    "250",
     "--checkpoint-every",
     "600",
     "--target-update",
@@ -80,6 +82,10 @@ fn train_rows(dir: &Path) -> Vec<Vec<String>> {
     table(&dir.join("train.csv"), &["wall_time", "steps_per_s"])
 }
 
+fn latent_rows(dir: &Path) -> Vec<Vec<String>> {
+    table(&dir.join("latent.csv"), &[])
+}
+
 #[test]
 fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     let root = tempfile::tempdir().unwrap();
@@ -97,6 +103,7 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     };
     append("episodes.csv", "99,650,5,50,0.5,1,1,9.9");
     append("train.csv", "800,125,0.1,0.1,0,0,0,0.2,0.5,100,9.9");
+    append("latent.csv", &format!("750{}", ",0.5".repeat(16)));
     let out = train(&["--resume", stopped.to_str().unwrap(), "--steps", "1500", "--quiet"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("resuming"), "{}", String::from_utf8_lossy(&out.stderr));
     ok(out);
@@ -107,6 +114,23 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     assert_ne!(episodes(&other), episodes(&whole), "another seed gives other episodes");
     assert_eq!(episodes(&stopped), episodes(&whole), "resuming loses nothing and repeats nothing");
     assert_eq!(train_rows(&stopped), train_rows(&whole));
+    assert_eq!(latent_rows(&stopped), latent_rows(&whole));
+    assert_eq!(latent_rows(&again), latent_rows(&whole));
+    // Every 250 steps the 16 latent features of the observation then (hybrid 4x4).
+    let latent = latent_rows(&whole);
+    assert_eq!(latent.iter().map(|r| r[0].as_str()).collect::<Vec<_>>(), ["250", "500", "750", "1000", "1250", "1500"]);
+    for row in &latent {
+        let values: Vec<f64> = row[1..].iter().map(|v| v.parse().unwrap()).collect();
+        assert!(values.len() == 16 && values.iter().all(|v| v.is_finite()), "{row:?}");
+    }
+    assert_ne!(latent[0][1..], latent[5][1..], "other observations, another network: other features");
+    let figure = root.path().join("latent.png");
+    ok(train(&["plot", "--latent", whole.to_str().unwrap(), other.to_str().unwrap(), "--out", figure.to_str().unwrap()]));
+    assert!(std::fs::read(&figure).unwrap().starts_with(b"\x89PNG"), "the figure is a PNG");
+    std::fs::remove_file(other.join("latent.csv")).unwrap();
+    let out = train(&["plot", "--latent", other.to_str().unwrap(), "--out", figure.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("has no latent.csv"), "{}", String::from_utf8_lossy(&out.stderr));
     let model = |d: &Path| std::fs::read(d.join("checkpoints/latest/model.safetensors")).unwrap();
     let first_difference =
         |a: &[u8], b: &[u8]| a.iter().zip(b).position(|(x, y)| x != y).or((a.len() != b.len()).then_some(a.len().min(b.len())));
