@@ -33,7 +33,7 @@ export function drawDiagram(container, layout, qubits) {
     root.append(svg("rect", { class: isInput ? "box input" : "box", x: x(g.column) - 19, y: y(g.qubit) - 11, width: 38, height: 22, rx: 3 }));
     const name = isInput ? `x${g.angle.index}` : `θ${g.angle.index}`;
     root.append(svg("text", { class: "label", x: x(g.column), y: y(g.qubit) }, `R${g.axis.toLowerCase()}`));
-    const value = svg("text", { class: "value", x: x(g.column), y: y(g.qubit) + 21 }, name);
+    const value = svg("text", { class: "value", x: x(g.column), y: y(g.qubit) + 21, "data-angle": name }, name);
     valueLabels.push({ el: value, angle: g.angle });
     root.append(value);
   }
