@@ -32,6 +32,8 @@ const state = {
   speed: 1,
   circuitAngles: null,
   episodeMean: null, // mean conv features of the current episode, for the Q-surface
+  latentBoxes: null, // each latent feature's box over the recording
+  latentExtent: 0,
   finetune: { worker: null, running: false, losses: [], meanQ: [], started: 0, updates: 0 },
 };
 
@@ -88,7 +90,19 @@ function install(modelBytes, recordingPayload) {
   state.model?.free();
   state.replay?.free();
   // replay.info is built in wasm on every read: keep it.
-  Object.assign(state, { model, modelBytes, replay, replayInfo: replay.info, recordingBytes: recordingPayload, recordedQ: replay.recordedQ(), episodeMean: null });
+  Object.assign(state, {
+    model,
+    modelBytes,
+    replay,
+    replayInfo: replay.info,
+    recordingBytes: recordingPayload,
+    recordedQ: replay.recordedQ(),
+    latentBoxes: replay.latentBoxes(),
+    episodeMean: null,
+  });
+  // The largest recorded |feature|: the latent chart's scale for the whole recording.
+  state.latentExtent = 0;
+  for (const b of state.latentBoxes) if (b) for (const v of [b.whisker_low, b.whisker_high, ...b.outliers]) state.latentExtent = Math.max(state.latentExtent, Math.abs(v));
   state.game = model.info.game;
   $("game").value = state.game in GAMES ? state.game : "pong";
   $("scrub").max = String(replay.steps - 1);
@@ -302,28 +316,49 @@ function setupCircuit() {
   state.circuitAngles = (latent) => showAngles(null, latent);
 }
 
-// The axis and the feature names are drawn once per feature count into `latentAxes`.
+// The background (axis, ±π, feature names and the recording's box per feature) is drawn into
+// `latentAxes` once per recording and scale; a frame draws only its bars over it.
 let latentAxes = null;
+
+function drawLatentAxes(canvas, count, scale) {
+  const axes = Object.assign(document.createElement("canvas"), { width: canvas.width, height: canvas.height });
+  const a = axes.getContext("2d");
+  const w = canvas.width / count, mid = canvas.height / 2;
+  const y = (v) => mid - (v / scale) * (mid - 12);
+  (state.latentBoxes ?? []).forEach((b, k) => {
+    if (!b) return;
+    a.strokeStyle = "#b4bccb";
+    a.beginPath(); a.moveTo(k * w + w / 2, y(b.whisker_low)); a.lineTo(k * w + w / 2, y(b.whisker_high)); a.stroke();
+    a.fillStyle = "#e3e7ee";
+    a.fillRect(k * w + 1, y(b.q3), w - 2, y(b.q1) - y(b.q3));
+    a.fillStyle = "#5c6475";
+    a.fillRect(k * w + 1, y(b.median) - 1, w - 2, 2);
+  });
+  a.strokeStyle = "#9aa3b5"; a.beginPath(); a.moveTo(0, mid); a.lineTo(canvas.width, mid); a.stroke();
+  a.setLineDash([4, 3]);
+  for (const v of [Math.PI, -Math.PI]) { a.beginPath(); a.moveTo(0, y(v)); a.lineTo(canvas.width, y(v)); a.stroke(); }
+  a.setLineDash([]);
+  a.fillStyle = "#5c6475"; a.font = "9px sans-serif";
+  for (let k = 0; k < count; k++) a.fillText(`x${k}`, k * w + 3, canvas.height - 1);
+  return { count, scale, boxes: state.latentBoxes, canvas: axes };
+}
+
 function drawLatent(latent) {
   const canvas = $("latent");
   const ctx = canvas.getContext("2d");
-  const w = canvas.width / Math.max(1, latent.length), mid = canvas.height / 2;
-  if (latentAxes?.count !== latent.length) {
-    const axes = Object.assign(document.createElement("canvas"), { width: canvas.width, height: canvas.height });
-    const a = axes.getContext("2d");
-    a.strokeStyle = "#9aa3b5"; a.beginPath(); a.moveTo(0, mid); a.lineTo(canvas.width, mid); a.stroke();
-    a.fillStyle = "#5c6475"; a.font = "9px sans-serif";
-    latent.forEach((_, k) => a.fillText(`x${k}`, k * w + 3, canvas.height - 1));
-    latentAxes = { count: latent.length, canvas: axes };
-  }
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   if (!latent.length) return;
+  const w = canvas.width / latent.length, mid = canvas.height / 2;
+  // One scale for the recording, widened only by a frame (of a fine-tuned model) beyond it.
+  const scale = Math.max(Math.PI, state.latentExtent, ...latent.map(Math.abs));
+  if (latentAxes?.count !== latent.length || latentAxes.scale !== scale || latentAxes.boxes !== state.latentBoxes) {
+    latentAxes = drawLatentAxes(canvas, latent.length, scale);
+  }
   ctx.drawImage(latentAxes.canvas, 0, 0);
-  const scale = Math.max(Math.PI, ...latent.map(Math.abs));
   latent.forEach((v, k) => {
     const h = (v / scale) * (mid - 12);
     ctx.fillStyle = v >= 0 ? "#2b7bd6" : "#d6552b";
-    ctx.fillRect(k * w + 2, mid - Math.max(h, 0), w - 4, Math.abs(h));
+    ctx.fillRect(k * w + w / 4, mid - Math.max(h, 0), w / 2, Math.abs(h));
   });
   const label = scale.toFixed(2);
   if ($("latent-scale").value !== label) $("latent-scale").value = label;

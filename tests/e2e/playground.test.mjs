@@ -30,7 +30,8 @@ async function nativeRecording(name) {
   }
   const q = sections.q;
   const actions = header.action_names.length;
-  return { header, q: (step, a) => q.readFloatLE((step * actions + a) * 4) };
+  const latent = Array.from({ length: sections.latent.length / 4 }, (_, i) => sections.latent.readFloatLE(4 * i));
+  return { header, q: (step, a) => q.readFloatLE((step * actions + a) * 4), latent };
 }
 
 async function shownQ() {
@@ -69,6 +70,9 @@ test("the page shows the native model's Q-values on every frame it replays", asy
   }
   const maxDiff = Number(await page.getAttribute("#q-bars", "data-max-diff"));
   assert.ok(maxDiff <= 1e-4, `unrounded difference ${maxDiff}`);
+  // The latent chart's scale is the recording's largest |feature| (its boxes reach every value), or π.
+  const extent = native.latent.reduce((m, v) => Math.max(m, Math.abs(v)), Math.PI);
+  assert.equal(await page.textContent("#latent-scale"), extent.toFixed(2));
   const bloch = await page.$$eval("#bloch figcaption", (els) => els.map((e) => Number(e.dataset.z)));
   assert.equal(bloch.length, 4);
   bloch.forEach((z) => assert.ok(Math.abs(z) <= 1));

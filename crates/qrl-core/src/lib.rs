@@ -10,9 +10,9 @@
 //! - [`optim`], [`dqn`]: Adam with per-group learning rates, the replay memory and the DQN update;
 //! - [`preprocess`]: Atari screens to 84x84 frames, bit-identical to the authors' OpenCV pipeline;
 //! - [`checkpoint`], [`recording`]: weights and their description, and recorded games, as bytes;
-//! - [`observation`], [`linalg`], [`parallel`], [`rng`], [`npy`]: frame stacks, matrix products,
-//!   work spread over the cores (results independent of the thread count), the seeded generator,
-//!   NumPy arrays.
+//! - [`observation`], [`linalg`], [`parallel`], [`rng`], [`npy`], [`stats`]: frame stacks, matrix
+//!   products, work spread over the cores (results independent of the thread count), the seeded
+//!   generator, NumPy arrays, box-plot summaries.
 
 pub mod checkpoint;
 pub mod circuit;
@@ -27,3 +27,4 @@ pub mod parallel;
 pub mod preprocess;
 pub mod recording;
 pub mod rng;
+pub mod stats;

@@ -1,55 +1,14 @@
 //! `train plot --latent`: the paper's appendix H figure. For each run, one box per latent
 //! feature over the values `latent.csv` sampled during training (every `latent_every` steps),
 //! with ±π marked: the hybrid model's features stay within about ±π, the classical bottleneck's
-//! do not. Boxes are drawn as matplotlib draws them (the paper's figure was made with it):
-//! quartiles by linear interpolation, whiskers at the furthest value within 1.5 IQR of the box,
-//! the values beyond as points.
+//! do not. Boxes are drawn as matplotlib draws them (the paper's figure was made with it; see
+//! [`BoxStats`]).
 
 use anyhow::{bail, Context, Result};
 use plotters::prelude::*;
+use qrl_core::stats::BoxStats;
 use std::f64::consts::PI;
 use std::path::Path;
-
-/// One box of the figure.
-#[derive(Debug, Clone, PartialEq)]
-pub struct BoxStats {
-    pub q1: f64,
-    pub median: f64,
-    pub q3: f64,
-    pub whisker_low: f64,
-    pub whisker_high: f64,
-    pub outliers: Vec<f64>,
-}
-
-/// The `p` quantile of sorted values by linear interpolation between the closest ranks
-/// (numpy's default, which matplotlib's boxplot uses).
-fn quantile(sorted: &[f64], p: f64) -> f64 {
-    let position = p * (sorted.len() - 1) as f64;
-    let (low, high) = (position.floor() as usize, position.ceil() as usize);
-    sorted[low] + (sorted[high] - sorted[low]) * (position - low as f64)
-}
-
-impl BoxStats {
-    /// None for no values.
-    pub fn of(values: &[f64]) -> Option<Self> {
-        if values.is_empty() {
-            return None;
-        }
-        let mut sorted = values.to_vec();
-        sorted.sort_by(f64::total_cmp);
-        let (q1, median, q3) = (quantile(&sorted, 0.25), quantile(&sorted, 0.5), quantile(&sorted, 0.75));
-        let reach = 1.5 * (q3 - q1);
-        let inside = || sorted.iter().copied().filter(|&v| v >= q1 - reach && v <= q3 + reach);
-        Some(Self {
-            q1,
-            median,
-            q3,
-            whisker_low: inside().fold(q1, f64::min),
-            whisker_high: inside().fold(q3, f64::max),
-            outliers: sorted.iter().copied().filter(|&v| v < q1 - reach || v > q3 + reach).collect(),
-        })
-    }
-}
 
 /// A run's latent features: the setting's name and, per feature, every sampled value.
 struct Samples {
@@ -151,27 +110,4 @@ pub fn run(runs: &[std::path::PathBuf], out: &Path, title: Option<&str>) -> Resu
     root.present().with_context(|| format!("writing {}", out.display()))?;
     println!("wrote {}", out.display());
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn boxes_by_hand() {
-        // 1..=9: quartiles at ranks 2 and 6 exactly; nothing beyond 1.5 IQR.
-        let b = BoxStats::of(&[9.0, 1.0, 5.0, 3.0, 7.0, 2.0, 8.0, 4.0, 6.0]).unwrap();
-        assert_eq!((b.q1, b.median, b.q3, b.whisker_low, b.whisker_high), (3.0, 5.0, 7.0, 1.0, 9.0));
-        assert!(b.outliers.is_empty());
-        // Four values: the quartiles fall between ranks, at positions 0.75, 1.5 and 2.25.
-        let b = BoxStats::of(&[1.0, 2.0, 3.0, 100.0]).unwrap();
-        assert_eq!((b.q1, b.median, b.q3), (1.75, 2.5, 27.25));
-        // Five: IQR 2, so 100 is beyond q3 + 3 and drawn as a point; the whisker stops at 4.
-        let b = BoxStats::of(&[1.0, 2.0, 3.0, 4.0, 100.0]).unwrap();
-        assert_eq!((b.q1, b.median, b.q3), (2.0, 3.0, 4.0));
-        assert_eq!((b.whisker_low, b.whisker_high, b.outliers.clone()), (1.0, 4.0, vec![100.0]));
-        let one = BoxStats::of(&[-0.5]).unwrap();
-        assert_eq!((one.q1, one.median, one.q3, one.whisker_low, one.whisker_high), (-0.5, -0.5, -0.5, -0.5, -0.5));
-        assert_eq!(BoxStats::of(&[]), None);
-    }
 }

@@ -10,6 +10,7 @@ use qrl_core::optim::{AdamConfig, LearningRates};
 use qrl_core::preprocess::{rgb, SCREEN_LEN};
 use qrl_core::recording::{FrameCache, Recording};
 use qrl_core::rng::Rng;
+use qrl_core::stats::BoxStats;
 use qrl_core::{checkpoint, circuit};
 use serde::{Deserialize, Serialize};
 use wasm_bindgen::prelude::*;
@@ -375,6 +376,21 @@ impl Replay {
     #[wasm_bindgen(js_name = recordedQ)]
     pub fn recorded_q(&self) -> Vec<f32> {
         self.rec.q.clone()
+    }
+
+    /// Each latent feature's values over the recording, as the box of a box plot:
+    /// `[{q1, median, q3, whisker_low, whisker_high, outliers}]`, one per feature (null for one
+    /// without a finite value; none for `mnih`).
+    #[wasm_bindgen(js_name = latentBoxes)]
+    pub fn latent_boxes(&self) -> Result<JsValue, JsError> {
+        let features = self.rec.latent.len() / self.rec.steps();
+        let boxes: Vec<Option<BoxStats>> = (0..features)
+            .map(|k| {
+                let values: Vec<f64> = self.rec.latent.iter().skip(k).step_by(features).map(|&v| v as f64).collect();
+                BoxStats::of(&values)
+            })
+            .collect();
+        to_js(&boxes)
     }
 }
 

@@ -150,8 +150,18 @@ struct Analysis {
 #[derive(Deserialize)]
 struct Recorded {
     q: Vec<f64>,
+    latent: Vec<f64>,
     action: usize,
     screen: usize,
+}
+
+#[derive(Deserialize)]
+struct LatentBox {
+    q1: f64,
+    median: f64,
+    q3: f64,
+    whisker_low: f64,
+    whisker_high: f64,
 }
 
 #[wasm_bindgen_test]
@@ -159,6 +169,7 @@ fn a_recording_replays_with_the_native_q_values_on_every_step() {
     let (mut model, mut replay) = breakout();
     model.check_compatible(&replay).unwrap();
     assert!(replay.steps() > 50 && replay.frame_count() > 4 * replay.steps());
+    let mut recorded_latent = vec![Vec::new(); 16];
     for step in 0..replay.steps() {
         let observation = replay.observation(step).unwrap();
         assert_eq!(observation.len(), 84 * 84 * 4);
@@ -166,11 +177,24 @@ fn a_recording_replays_with_the_native_q_values_on_every_step() {
         let r: Recorded = serde_wasm_bindgen::from_value(replay.recorded(step).unwrap()).unwrap();
         assert!(max_abs_diff(&a.q, &r.q) <= 1e-4, "step {step}: {:?} vs native {:?}", a.q, r.q);
         assert!(a.greedy < 3 && r.action < 3);
+        recorded_latent.iter_mut().zip(&r.latent).for_each(|(values, &v)| values.push(v));
         assert_eq!((a.latent.len(), a.expectations.len(), a.bloch.len()), (16, 4, 4));
         for (b, z) in a.bloch.iter().zip(&a.expectations) {
             assert!((b[2] - z).abs() < 1e-6 && b.iter().map(|v| v * v).sum::<f64>() <= 1.0 + 1e-9);
         }
         assert_eq!(replay.screen_rgba(r.screen).unwrap().len(), 210 * 160 * 4);
+    }
+    // The latent boxes summarise the recorded features: the median by its definition, the box and
+    // whiskers in order inside the values' range.
+    let boxes: Vec<LatentBox> = serde_wasm_bindgen::from_value(replay.latent_boxes().unwrap()).unwrap();
+    assert_eq!(boxes.len(), 16);
+    for (k, (b, values)) in boxes.iter().zip(&mut recorded_latent).enumerate() {
+        values.sort_by(f64::total_cmp);
+        let n = values.len();
+        let median = if n % 2 == 1 { values[n / 2] } else { (values[n / 2 - 1] + values[n / 2]) / 2.0 };
+        assert!((b.median - median).abs() <= 1e-6 * (1.0 + median.abs()), "feature {k}: median {} vs {median}", b.median);
+        let ordered = [values[0], b.whisker_low, b.q1, b.median, b.q3, b.whisker_high, values[n - 1]];
+        assert!(ordered.windows(2).all(|w| w[0] <= w[1]), "feature {k}: {ordered:?}");
     }
     assert!(replay.observation(replay.steps()).is_err());
     assert!(replay.recorded(replay.steps()).is_err());
