@@ -36,7 +36,8 @@ pub struct PlotArgs {
     reference_step_scale: f64,
     /// Draw the distributions of the latent features the runs sampled during training
     /// (latent.csv: the paper's appendix H), one panel per run, instead of the returns
-    #[arg(long, conflicts_with_all = ["window", "reference"])]
+    /// With --reference, published boxes (as results/paper/latent-hybrid.csv) in a panel of their own
+    #[arg(long, conflicts_with_all = ["window", "reference_step_scale"])]
     latent: bool,
 }
 
@@ -164,7 +165,7 @@ fn band_outline(points: &[(f64, f64, f64)]) -> Vec<(f64, f64)> {
 
 pub fn run(args: PlotArgs) -> Result<()> {
     if args.latent {
-        return crate::plot_latent::run(&args.runs, &args.out, args.title.as_deref());
+        return crate::plot_latent::run(&args.runs, &args.reference, &args.out, args.title.as_deref());
     }
     let curves: Vec<Curve> = args.runs.iter().map(|d| read_run(d)).collect::<Result<_>>()?;
     if curves.iter().all(|c| c.episodes.is_empty()) {
