@@ -13,7 +13,8 @@ use std::path::{Path, PathBuf};
 /// A run's latent features: the setting's name and, per feature, every sampled value.
 struct Samples {
     setting: String,
-    every: u64,
+    /// The first and last step sampled.
+    steps: (u64, u64),
     features: Vec<Vec<f64>>,
 }
 
@@ -33,17 +34,22 @@ fn read_samples(dir: &Path) -> Result<Samples> {
         bail!("{}: the first line must be env_step,latent_0,latent_1,…, found {:?}", path.display(), header.join(","));
     }
     let mut features = vec![Vec::new(); header.len() - 1];
+    let mut steps = Vec::new();
     for (i, line) in lines.enumerate() {
         let cells: Option<Vec<f64>> = line.split(',').map(|v| v.parse::<f64>().ok().filter(|v| v.is_finite())).collect();
         match cells {
-            Some(cells) if cells.len() == header.len() => features.iter_mut().zip(&cells[1..]).for_each(|(f, &v)| f.push(v)),
+            Some(cells) if cells.len() == header.len() => {
+                steps.push(cells[0] as u64);
+                features.iter_mut().zip(&cells[1..]).for_each(|(f, &v)| f.push(v));
+            }
             _ => bail!("{} line {}: expected {} finite numbers, found {line:?}", path.display(), i + 2, header.len()),
         }
     }
     if features[0].is_empty() {
         bail!("{}: no samples yet (one is written every {} steps)", path.display(), config.latent_every);
     }
-    Ok(Samples { setting: format!("{} {} ({})", config.game, config.preset, config.model.name()), every: config.latent_every, features })
+    let steps = (steps[0], steps[steps.len() - 1]);
+    Ok(Samples { setting: format!("{} {} ({})", config.game, config.preset, config.model.name()), steps, features })
 }
 
 // The colours of the paper's figure, feature after feature.
@@ -122,7 +128,12 @@ pub fn run(runs: &[PathBuf], references: &[PathBuf], out: &Path, title: Option<&
         let samples = read_samples(dir)?;
         panels.push(Panel {
             title: format!("Latent features, {}", samples.setting),
-            x_desc: format!("latent feature ({} samples each, one every {} steps)", samples.features[0].len(), samples.every),
+            x_desc: format!(
+                "latent feature ({} samples each, from step {} to {})",
+                samples.features[0].len(),
+                samples.steps.0,
+                samples.steps.1
+            ),
             boxes: samples.features.iter().map(|f| BoxStats::of(f).expect("read_samples refuses empty tables")).collect(),
             published: false,
         });
