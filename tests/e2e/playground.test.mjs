@@ -211,6 +211,17 @@ test("a damaged, foreign or oversized file is refused with a message that names 
   }
 });
 
+test("a checkpoint and a recording dropped together replace the pair", async () => {
+  const files = await Promise.all(["breakout.safetensors", "breakout.qrlrec"].map(async (name) => ({ name, mimeType: "application/octet-stream", buffer: await readFile(join(WEB, "assets", name)) })));
+  await page.setInputFiles("#files", files);
+  await page.waitForFunction(() => document.getElementById("status").textContent.startsWith("breakout"));
+  await goTo(3);
+  const native = await nativeRecording("breakout.qrlrec");
+  (await shownQ()).forEach((v, a) => assert.ok(Math.abs(v - native.q(3, a)) <= 1e-4, `breakout step 3 action ${a}`));
+  await page.selectOption("#game", "pong");
+  await page.waitForFunction(() => document.getElementById("status").textContent.startsWith("pong"));
+});
+
 test("the page raised no uncaught errors, and looks right", async () => {
   await mkdir(OUT, { recursive: true });
   await page.screenshot({ path: join(OUT, "playground.png"), fullPage: true });
