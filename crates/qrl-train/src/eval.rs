@@ -13,9 +13,10 @@ use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 pub struct EvalArgs {
-    /// A checkpoint: a model.safetensors file, or a checkpoint folder holding one
-    #[arg(long)]
-    checkpoint: PathBuf,
+    /// Checkpoints: model.safetensors files, or checkpoint folders holding one (several, e.g.
+    /// `runs/x/checkpoints/step-*`, are each evaluated on the same games, one line each)
+    #[arg(long, required = true, num_args = 1..)]
+    checkpoint: Vec<PathBuf>,
     #[arg(long, default_value_t = 10)]
     episodes: usize,
     /// Probability of a random action. The default is the paper's final training policy, under
@@ -71,13 +72,30 @@ pub fn open_player(checkpoint: &Path, epsilon: f64) -> Result<(QNetwork, checkpo
 pub fn run(args: EvalArgs) -> Result<()> {
     at_least_one("--episodes", args.episodes as u64)?;
     at_least_one("--max-steps", args.max_steps)?;
-    let (mut net, info, game) = open_player(&args.checkpoint, args.epsilon)?;
+    // Every checkpoint is read first, so that a bad one is named before any is played.
+    let mut players = Vec::new();
+    for path in &args.checkpoint {
+        players.push((path, open_player(path, args.epsilon)?));
+    }
+    let bar = ProgressBar::new((args.episodes * players.len()) as u64);
+    bar.set_style(ProgressStyle::with_template("episode {pos}/{len}  {msg}").expect("a valid template"));
+    for (path, (mut net, info, game)) in players {
+        let returns = play(&mut net, game, &args, &bar, &path.display().to_string())?;
+        bar.suspend(|| report(&args, path, &info, game, &returns));
+    }
+    bar.finish_and_clear();
+    Ok(())
+}
+
+/// The episodes of one evaluation: (return, steps, cut) each.
+type Episodes = Vec<(f64, u64, bool)>;
+
+/// Plays `args.episodes` episodes of `game` with `net`, on the emulator and the random actions of `args.seed`.
+fn play(net: &mut QNetwork, game: Game, args: &EvalArgs, bar: &ProgressBar, name: &str) -> Result<Episodes> {
     let mut env = AtariEnv::new(game, args.seed)?;
     let mut rng = Rng::stream(args.seed, "eval");
     let mut observation = vec![0u8; OBS_LEN];
-    let (mut returns, mut lengths, mut cuts) = (Vec::new(), Vec::new(), 0usize);
-    let bar = ProgressBar::new(args.episodes as u64);
-    bar.set_style(ProgressStyle::with_template("episode {pos}/{len}  {msg}").expect("a valid template"));
+    let mut episodes = Vec::new();
     for episode in 1..=args.episodes {
         let mut stack = FrameStack::new(env.reset());
         let (mut total, mut steps) = (0.0f64, 0u64);
@@ -95,7 +113,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             total += step.reward as f64;
             steps += 1;
             if steps % 256 == 0 {
-                bar.set_message(format!("{steps} steps, return {total}"));
+                bar.set_message(format!("{name}: {steps} steps, return {total}"));
             }
             if step.done || steps >= args.max_steps {
                 break !step.done;
@@ -105,21 +123,26 @@ pub fn run(args: EvalArgs) -> Result<()> {
         if !args.json {
             bar.println(format!("episode {episode}: return {total} ({steps} steps{})", if cut { ", cut" } else { "" }));
         }
-        returns.push(total);
-        lengths.push(steps);
-        cuts += cut as usize;
+        episodes.push((total, steps, cut));
     }
-    bar.finish_and_clear();
-    let n = returns.len().max(1) as f64;
+    Ok(episodes)
+}
+
+/// One line: a JSON object with `--json`, else a sentence.
+fn report(args: &EvalArgs, path: &Path, info: &checkpoint::CheckpointInfo, game: Game, episodes: &Episodes) {
+    let returns: Vec<f64> = episodes.iter().map(|e| e.0).collect();
+    let lengths: Vec<u64> = episodes.iter().map(|e| e.1).collect();
+    let cuts = episodes.iter().filter(|e| e.2).count();
+    let n = returns.len() as f64;
     let mean = returns.iter().sum::<f64>() / n;
     let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
     let min = returns.iter().copied().fold(f64::INFINITY, f64::min);
     let max = returns.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if args.json {
         let value = json!({
-            "game": game.name(), "checkpoint_step": info.step, "epsilon": args.epsilon, "seed": args.seed,
-            "returns": returns, "lengths": lengths, "mean": mean, "std": std, "min": min, "max": max,
-            "cut": cuts, "max_steps": args.max_steps,
+            "checkpoint": path.display().to_string(), "game": game.name(), "checkpoint_step": info.step,
+            "epsilon": args.epsilon, "seed": args.seed, "returns": returns, "lengths": lengths,
+            "mean": mean, "std": std, "min": min, "max": max, "cut": cuts, "max_steps": args.max_steps,
         });
         println!("{value}");
     } else {
@@ -131,5 +154,4 @@ pub fn run(args: EvalArgs) -> Result<()> {
             args.epsilon
         );
     }
-    Ok(())
 }

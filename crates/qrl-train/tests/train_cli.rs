@@ -154,6 +154,16 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     for key in ["mean", "std", "min", "max"] {
         assert!(value[key].is_number(), "{key}");
     }
+    // Several checkpoints: one line each, each played on the same games as it would be alone.
+    let checkpoints = ["step-00000600", "step-00001500"].map(|s| whole.join("checkpoints").join(s).to_str().unwrap().to_string());
+    let lines = ok(train(&["eval", "--checkpoint", &checkpoints[0], &checkpoints[1], "--episodes", "2", "--epsilon", "0.05", "--json"]));
+    let lines: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.iter().map(|l| l["checkpoint_step"].as_u64().unwrap()).collect::<Vec<_>>(), [600, 1500]);
+    assert_eq!(lines[1]["returns"], value["returns"], "the last checkpoint (latest) scores as it did alone");
+    assert_eq!(lines[1]["lengths"], value["lengths"]);
+    let bad = train(&["eval", "--checkpoint", &checkpoints[0], "/nonexistent/model.safetensors", "--json"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(bad.stdout.is_empty(), "a bad checkpoint is named before any is played");
     // Greedy, the emulator without sticky actions plays the same game every time; the cut is counted.
     let greedy = ok(train(&[
         "eval",
