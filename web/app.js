@@ -152,7 +152,7 @@ function show(step) {
   if (isOpen("conv")) drawConvMaps(model.convMaps());
   if (isOpen("q")) drawQ(a, recorded);
   if (isOpen("qubits")) drawBloch(a.bloch);
-  if (isOpen("circuit")) state.circuitAngles?.(a.latent);
+  if (isOpen("circuit")) state.circuitAngles?.(model.theta(), a.latent);
   if (isOpen("latent")) drawLatent(a.latent);
   drawTimelineMarker();
   $("scrub").value = String(step);
@@ -313,7 +313,8 @@ function setupCircuit() {
   const circuit = new Circuit(config.qubits, config.layers);
   const showAngles = drawDiagram(container, circuit.layout(), config.qubits);
   circuit.free();
-  state.circuitAngles = (latent) => showAngles(null, latent);
+  // The diagram shows every angle the simulation gets: the model's θ (fine-tuning changes them) and the frame's x.
+  state.circuitAngles = (theta, latent) => showAngles(theta, latent);
 }
 
 // The background (axis, ±π, feature names and the recording's box per feature) is drawn into

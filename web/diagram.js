@@ -38,12 +38,12 @@ export function drawDiagram(container, layout, qubits) {
     root.append(value);
   }
   container.replaceChildren(root);
-  // theta may be null: the trained angles are then named, not valued. A label is written only
-  // when its text changes, since every write makes the browser lay the diagram out again.
+  // A label is written only when its text changes, since every write makes the browser lay the
+  // diagram out again; an angle not given keeps its name.
   return (theta, inputs) => {
     for (const label of valueLabels) {
       const { angle } = label;
-      const v = angle.source === "input" ? inputs[angle.index] : theta?.[angle.index];
+      const v = angle.source === "input" ? inputs[angle.index] : theta[angle.index];
       const text = v === undefined ? (angle.source === "input" ? `x${angle.index}` : `θ${angle.index}`) : v.toFixed(2);
       if (text !== label.text) label.el.textContent = label.text = text;
     }

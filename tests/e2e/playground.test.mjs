@@ -34,6 +34,16 @@ async function nativeRecording(name) {
   return { header, q: (step, a) => q.readFloatLE((step * actions + a) * 4), latent };
 }
 
+// A checkpoint's tensor, read here from the safetensors file itself.
+async function checkpointTensor(name, tensor) {
+  const bytes = await readFile(join(WEB, "assets", name));
+  const headerLength = Number(bytes.readBigUInt64LE(0));
+  const entry = JSON.parse(bytes.subarray(8, 8 + headerLength).toString())[tensor];
+  assert.equal(entry.dtype, "F32");
+  const [start, end] = entry.data_offsets.map((o) => 8 + headerLength + o);
+  return Array.from({ length: (end - start) / 4 }, (_, i) => bytes.readFloatLE(start + 4 * i));
+}
+
 async function shownQ() {
   return page.$$eval(".q-value", (els) => els.map((e) => Number(e.value)));
 }
@@ -73,6 +83,10 @@ test("the page shows the native model's Q-values on every frame it replays", asy
   // The latent chart's scale is the recording's largest |feature| (its boxes reach every value), or π.
   const extent = native.latent.reduce((m, v) => Math.max(m, Math.abs(v)), Math.PI);
   assert.equal(await page.textContent("#latent-scale"), extent.toFixed(2));
+  // The diagram shows the angles the simulation gets: the model's θ and the frame's latent features.
+  const theta = await checkpointTensor("pong.safetensors", "pqc.theta");
+  const labels = await page.$$eval("#diagram text[data-angle]", (els) => Object.fromEntries(els.map((e) => [e.dataset.angle, e.textContent])));
+  theta.forEach((t, j) => assert.equal(labels[`θ${j}`], t.toFixed(2), `the diagram's θ${j}`));
   const bloch = await page.$$eval("#bloch figcaption", (els) => els.map((e) => Number(e.dataset.z)));
   assert.equal(bloch.length, 4);
   bloch.forEach((z) => assert.ok(Math.abs(z) <= 1));

@@ -397,6 +397,14 @@ impl QNetwork {
         }
     }
 
+    /// The circuit's variational angles θ of a hybrid model (in the circuit's order).
+    pub fn circuit_theta(&self) -> Option<&[f32]> {
+        match &self.head {
+            Head::Hybrid { pqc, .. } => Some(&pqc.theta.value),
+            _ => None,
+        }
+    }
+
     /// Every trainable tensor, in a fixed order: conv1, conv2, conv3, then the head's.
     pub fn params(&self) -> Vec<&Param> {
         let mut p = vec![&self.conv1.weight, &self.conv1.bias, &self.conv2.weight, &self.conv2.bias, &self.conv3.weight, &self.conv3.bias];

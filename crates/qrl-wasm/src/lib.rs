@@ -116,6 +116,11 @@ impl Model {
         self.net.latent().to_vec()
     }
 
+    /// The circuit's variational angles θ (empty for a classical model), as the simulation uses them.
+    pub fn theta(&self) -> Vec<f64> {
+        self.net.circuit_theta().map(|t| t.iter().map(|&v| v as f64).collect()).unwrap_or_default()
+    }
+
     /// The last forward pass's <Z_i> of every qubit (empty for a classical model).
     pub fn expectations(&self) -> Vec<f64> {
         self.net.expectations().map(<[f64]>::to_vec).unwrap_or_default()

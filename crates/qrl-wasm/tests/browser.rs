@@ -102,6 +102,13 @@ fn a_checkpoint_gives_the_native_q_values_in_the_browser() {
     assert!(max_abs_diff(&q, &parity.q_values) <= 1e-5, "{q:?} vs native {:?}", parity.q_values);
     assert!(max_abs_diff(&latent, &parity.latent) <= 1e-5);
     assert!(max_abs_diff(&model.expectations(), &parity.expectations) <= 1e-5);
+    // The circuit alone, given the angles the page's diagram shows (the model's θ and this
+    // observation's latent features), computes the model's <Z>.
+    let theta = model.theta();
+    assert_eq!(theta.len(), 60);
+    let bloch = Circuit::new(4, 4).unwrap().bloch(&theta, &latent).unwrap();
+    let z: Vec<f64> = bloch.chunks(3).map(|b| b[2]).collect();
+    assert!(max_abs_diff(&z, &model.expectations()) <= 1e-12, "{z:?} vs {:?}", model.expectations());
     let maps = model.conv_maps().unwrap();
     assert_eq!(maps.length(), 3);
     for (map, native) in maps.iter().zip(&parity.conv_maps) {
