@@ -1,5 +1,5 @@
 // The circuit page: JavaScript only reads sliders and draws; the wasm module does all the maths.
-import init, { Circuit } from "./pkg/qrl_wasm.js";
+import init, { Circuit, Model } from "./pkg/qrl_wasm.js";
 import { drawDiagram } from "./diagram.js";
 
 const QUBITS = 4;
@@ -11,10 +11,23 @@ function gaussian(sigma) {
   return sigma * Math.sqrt(-2 * Math.log(u)) * Math.cos(2 * Math.PI * Math.random());
 }
 
+// The θ of the playground's Pong model, read from its checkpoint by the wasm module.
+async function trainedTheta() {
+  const response = await fetch("assets/pong.safetensors");
+  if (!response.ok) throw new Error(`assets/pong.safetensors: HTTP ${response.status}`);
+  const model = Model.fromCheckpoint(new Uint8Array(await response.arrayBuffer()));
+  try {
+    return Array.from(model.theta());
+  } finally {
+    model.free();
+  }
+}
+
 const thetaPresets = {
   ramp: (n) => Array.from({ length: n }, (_, j) => 0.01 * (j + 1)),
   init: (n) => Array.from({ length: n }, () => gaussian(0.01 * Math.PI)),
   random: (n) => Array.from({ length: n }, () => gaussian(1)),
+  pong: () => trainedTheta(),
 };
 
 function buildSliders(container, count, onInput) {
@@ -80,14 +93,25 @@ async function main() {
     sliders.forEach((s) => (s.input.value = Math.round((Math.random() * 2 - 1) * 314)));
     update();
   });
+  const ready = `Simulated in WebAssembly: ${QUBITS} qubits, ${LAYERS} layers, ${circuit.numTheta} variational angles.`;
   for (const radio of document.querySelectorAll('input[name="theta"]')) {
-    radio.addEventListener("change", () => {
-      theta = thetaPresets[radio.value](circuit.numTheta);
-      update();
+    radio.addEventListener("change", async () => {
+      try {
+        const next = await thetaPresets[radio.value](circuit.numTheta);
+        if (next.length !== circuit.numTheta) throw new Error(`the model has ${next.length} angles θ, this circuit ${circuit.numTheta}`);
+        theta = next;
+        status.textContent = ready;
+        status.classList.remove("error");
+        update();
+        document.body.dataset.theta = radio.value;
+      } catch (err) {
+        status.textContent = `θ not changed: ${err.message ?? err}`;
+        status.classList.add("error");
+      }
     });
   }
   update();
-  status.textContent = `Simulated in WebAssembly: ${QUBITS} qubits, ${LAYERS} layers, ${circuit.numTheta} variational angles.`;
+  status.textContent = ready;
   document.body.dataset.ready = "true";
 }
 

@@ -5,7 +5,8 @@ import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
 import { readFile } from "node:fs/promises";
 import { fileURLToPath } from "node:url";
-import { serveWeb, launchChromium } from "./harness.mjs";
+import { join } from "node:path";
+import { WEB, serveWeb, launchChromium, checkpointTensor } from "./harness.mjs";
 
 const CASES = fileURLToPath(new URL("../../../shared/testdata/pqc/cases.json", import.meta.url));
 
@@ -51,9 +52,18 @@ test("the circuit page shows cirq's <Z> for the reference cases, and the diagram
     c.inputs.forEach((x, k) => assert.equal(labels[`x${k}`], x.toFixed(2), `the diagram's x${k}`));
     assert.equal(await page.textContent('#diagram text[data-angle="θ59"]'), (0.6).toFixed(2), "the diagram's last θ");
   }
-  // A slider moved alone changes the state: the values are live, not a table.
+  // The trained Pong model's θ, as its checkpoint file holds them, under the diagram's gates.
   const before = await shownZ();
+  await page.check('input[name="theta"][value="pong"]');
+  await page.waitForFunction(() => document.body.dataset.theta === "pong");
+  const theta = await checkpointTensor(join(WEB, "assets", "pong.safetensors"), "pqc.theta");
+  assert.equal(theta.length, 60);
+  const labels = await page.$$eval("#diagram text[data-angle^=θ]", (els) => Object.fromEntries(els.map((e) => [e.dataset.angle, e.textContent])));
+  theta.forEach((t, j) => assert.equal(labels[`θ${j}`], t.toFixed(2), `the diagram's θ${j}`));
+  assert.notDeepEqual(await shownZ(), before, "other angles θ, other <Z>");
+  // A slider moved alone changes the state: the values are live, not a table.
+  const trained = await shownZ();
   await page.$eval("#x0", (s) => { s.value = "157"; s.dispatchEvent(new Event("input")); });
-  assert.notDeepEqual(await shownZ(), before);
+  assert.notDeepEqual(await shownZ(), trained);
   assert.deepEqual(pageErrors, []);
 });

@@ -27,6 +27,16 @@ export async function serveWeb() {
   return { base: `http://127.0.0.1:${server.address().port}/`, close: () => server.close() };
 }
 
+/** A float32 tensor of a safetensors checkpoint, read from the file without the page's help. */
+export async function checkpointTensor(path, tensor) {
+  const bytes = await readFile(path);
+  const headerLength = Number(bytes.readBigUInt64LE(0));
+  const entry = JSON.parse(bytes.subarray(8, 8 + headerLength).toString())[tensor];
+  if (entry?.dtype !== "F32") throw new Error(`${path}: no float32 tensor ${tensor}`);
+  const [start, end] = entry.data_offsets.map((o) => 8 + headerLength + o);
+  return Array.from({ length: (end - start) / 4 }, (_, i) => bytes.readFloatLE(start + 4 * i));
+}
+
 export function launchChromium() {
   return chromium.launch({
     executablePath: "/usr/bin/chromium",

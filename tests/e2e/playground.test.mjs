@@ -7,7 +7,7 @@ import { readFile, mkdir } from "node:fs/promises";
 import { gunzipSync, gzipSync } from "node:zlib";
 import { join } from "node:path";
 import { fileURLToPath } from "node:url";
-import { WEB, serveWeb, launchChromium } from "./harness.mjs";
+import { WEB, serveWeb, launchChromium, checkpointTensor } from "./harness.mjs";
 
 const OUT = fileURLToPath(new URL("../../target/e2e/", import.meta.url));
 
@@ -32,16 +32,6 @@ async function nativeRecording(name) {
   const actions = header.action_names.length;
   const latent = Array.from({ length: sections.latent.length / 4 }, (_, i) => sections.latent.readFloatLE(4 * i));
   return { header, q: (step, a) => q.readFloatLE((step * actions + a) * 4), latent };
-}
-
-// A checkpoint's tensor, read here from the safetensors file itself.
-async function checkpointTensor(name, tensor) {
-  const bytes = await readFile(join(WEB, "assets", name));
-  const headerLength = Number(bytes.readBigUInt64LE(0));
-  const entry = JSON.parse(bytes.subarray(8, 8 + headerLength).toString())[tensor];
-  assert.equal(entry.dtype, "F32");
-  const [start, end] = entry.data_offsets.map((o) => 8 + headerLength + o);
-  return Array.from({ length: (end - start) / 4 }, (_, i) => bytes.readFloatLE(start + 4 * i));
 }
 
 async function shownQ() {
@@ -84,7 +74,7 @@ test("the page shows the native model's Q-values on every frame it replays", asy
   const extent = native.latent.reduce((m, v) => Math.max(m, Math.abs(v)), Math.PI);
   assert.equal(await page.textContent("#latent-scale"), extent.toFixed(2));
   // The diagram shows the angles the simulation gets: the model's θ and the frame's latent features.
-  const theta = await checkpointTensor("pong.safetensors", "pqc.theta");
+  const theta = await checkpointTensor(join(WEB, "assets", "pong.safetensors"), "pqc.theta");
   const labels = await page.$$eval("#diagram text[data-angle]", (els) => Object.fromEntries(els.map((e) => [e.dataset.angle, e.textContent])));
   theta.forEach((t, j) => assert.equal(labels[`θ${j}`], t.toFixed(2), `the diagram's θ${j}`));
   const bloch = await page.$$eval("#bloch figcaption", (els) => els.map((e) => Number(e.dataset.z)));
