@@ -187,9 +187,10 @@ const CONV_COLUMNS = 8;
 const CONV_GAP = [216, 221, 230]; // the colour between tiles
 
 function drawConvMaps(maps) {
-  for (const { name, height, width, channels, values, max, active } of maps) {
+  for (const { name, height, width, channels, values, max, active, channel_max } of maps) {
     const view = convViews.get(name);
     if (!view) continue;
+    Object.assign(view, { name, height, width, channels, channelMax: channel_max });
     const rows = Math.ceil(channels / CONV_COLUMNS);
     const [w, h] = [CONV_COLUMNS * (width + 1) - 1, rows * (height + 1) - 1];
     if (view.image?.width !== w || view.image?.height !== h) {
@@ -218,6 +219,18 @@ function drawConvMaps(maps) {
     const figcaption = view.canvas.nextElementSibling;
     if (figcaption.textContent !== caption) figcaption.textContent = caption;
   }
+}
+
+// Pointing at a tile names its map and its largest value on this frame.
+for (const view of convViews.values()) {
+  view.canvas.addEventListener("mousemove", (e) => {
+    if (!view.channelMax) return;
+    const rect = view.canvas.getBoundingClientRect();
+    const x = ((e.clientX - rect.left) / rect.width) * view.canvas.width;
+    const y = ((e.clientY - rect.top) / rect.height) * view.canvas.height;
+    const c = Math.floor(y / (view.height + 1)) * CONV_COLUMNS + Math.floor(x / (view.width + 1));
+    view.canvas.title = c < view.channels ? `${view.name} map ${c}: largest ${view.channelMax[c].toPrecision(3)} on this frame${view.channelMax[c] > 0 ? "" : " (dead here)"}` : "";
+  });
 }
 
 function drawQ(analysis, recorded) {

@@ -108,6 +108,11 @@ test("the conv panel draws every feature map of every layer on each frame", asyn
     const lit = map.cells.filter((v) => v > 0).length / map.cells.length;
     assert.ok(lit > 0 && lit <= Number(caption[1]) / 100 + 0.005, `${name}: ${lit} of the cells lit, ${caption[1]}% above zero`);
   }
+  // Pointing at conv2's tile in row 1, column 1 names map 9.
+  const canvas = await page.$('canvas.conv[data-layer="conv2"]');
+  const box = await canvas.boundingBox();
+  await canvas.hover({ position: { x: ((10 + 4.5) / 79) * box.width, y: ((10 + 4.5) / 79) * box.height } });
+  assert.match(await canvas.getAttribute("title"), /^conv2 map 9: largest \d/);
   await goTo(61);
   const next = await convPixels();
   assert.notDeepEqual(next[0].cells, shown[0].cells, "the next frame's maps differ");

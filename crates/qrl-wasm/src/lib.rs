@@ -127,8 +127,9 @@ impl Model {
     }
 
     /// The last forward pass's conv layers after their ReLU, for its first observation: an array of
-    /// `{name, height, width, channels, values, max, active}`, `values` a Float32Array of
-    /// `height x width x channels` (channels innermost), `active` the share of values above zero.
+    /// `{name, height, width, channels, values, max, active, channel_max}`, `values` a Float32Array
+    /// of `height x width x channels` (channels innermost), `active` the share of values above zero,
+    /// `channel_max` a Float32Array of each map's largest value.
     #[wasm_bindgen(js_name = convMaps)]
     pub fn conv_maps(&self) -> Result<js_sys::Array, JsError> {
         if self.net.batch() == 0 {
@@ -142,6 +143,10 @@ impl Model {
             let values = layer.sample(0);
             let max = values.iter().fold(0.0f32, |m, &v| m.max(v));
             let active = values.iter().filter(|&&v| v > 0.0).count() as f64 / values.len() as f64;
+            let mut channel_max = vec![0.0f32; layer.channels];
+            for pixel in values.chunks_exact(layer.channels) {
+                channel_max.iter_mut().zip(pixel).for_each(|(m, &v)| *m = m.max(v));
+            }
             let map = js_sys::Object::new();
             set(&map, "name", layer.name.into())?;
             set(&map, "height", layer.height.into())?;
@@ -150,6 +155,7 @@ impl Model {
             set(&map, "values", js_sys::Float32Array::from(values).into())?;
             set(&map, "max", max.into())?;
             set(&map, "active", active.into())?;
+            set(&map, "channel_max", js_sys::Float32Array::from(&channel_max[..]).into())?;
             maps.push(&map);
         }
         Ok(maps)
