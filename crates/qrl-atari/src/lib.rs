@@ -73,6 +73,8 @@ pub enum EnvError {
     Action(usize),
     #[error("seed {0} is too large: the emulator's random_seed is a 32-bit integer, so use 0 to {max}", max = i32::MAX)]
     Seed(u64),
+    #[error("sticky actions must be a probability from 0 up to (not including) 1, got {0}")]
+    Sticky(f32),
 }
 
 /// What one agent step returns.
@@ -112,9 +114,20 @@ pub struct AtariEnv {
 }
 
 impl AtariEnv {
-    /// A new emulator for `game`, seeded, with ALE's console output silenced.
+    /// A new emulator for `game`, seeded, with ALE's console output silenced: the paper's, without
+    /// sticky actions.
     pub fn new(game: Game, seed: u64) -> Result<Self, EnvError> {
+        Self::with_sticky_actions(game, seed, 0.0)
+    }
+
+    /// As [`AtariEnv::new`], but on every emulator frame the previous action is repeated instead
+    /// of the agent's with probability `sticky` (ALE's `repeat_action_probability`; 0.25 is
+    /// Machado et al.'s evaluation protocol, under which no two games are the same).
+    pub fn with_sticky_actions(game: Game, seed: u64, sticky: f32) -> Result<Self, EnvError> {
         let seed = i32::try_from(seed).map_err(|_| EnvError::Seed(seed))?;
+        if !(0.0..1.0).contains(&sticky) {
+            return Err(EnvError::Sticky(sticky));
+        }
         let dir = tempfile::tempdir().map_err(|e| EnvError::Rom(game, e))?;
         let rom = game.rom();
         let path = dir.path().join(rom.filename());
@@ -126,7 +139,7 @@ impl AtariEnv {
             ale_sys::setLoggerMode(2); // errors only
             let ale = ale_sys::ALE_new();
             ale_sys::setInt(ale, key("random_seed").as_ptr(), seed);
-            ale_sys::setFloat(ale, key("repeat_action_probability").as_ptr(), 0.0);
+            ale_sys::setFloat(ale, key("repeat_action_probability").as_ptr(), sticky);
             ale_sys::setInt(ale, key("frame_skip").as_ptr(), 1);
             ale_sys::loadROM(ale, path.as_ptr());
             ale

@@ -131,3 +131,27 @@ fn a_seed_or_action_the_emulator_cannot_take_is_an_error_naming_it() {
     env.reset();
     assert_eq!(env.step(3).unwrap_err().to_string(), "action 3 is not one of the agent's 3 actions");
 }
+
+#[test]
+fn sticky_actions_make_games_differ_by_seed_and_are_refused_out_of_range() {
+    // One fixed sequence of actions; the frames it leads to, summed per step.
+    let play = |sticky: f32, seed: u64| {
+        let mut env = AtariEnv::with_sticky_actions(Game::Pong, seed, sticky).unwrap();
+        env.reset();
+        (0..300)
+            .map(|k| {
+                env.step((k / 7) % 3).unwrap();
+                env.frame().iter().map(|&b| b as u64).sum::<u64>()
+            })
+            .collect::<Vec<_>>()
+    };
+    // Without sticky actions the seed does not matter: the console is deterministic.
+    assert_eq!(play(0.0, 1), play(0.0, 2));
+    assert_eq!(play(0.25, 1), play(0.25, 1), "a seed reproduces its game");
+    assert_ne!(play(0.25, 1), play(0.25, 2), "another seed, another game");
+    assert_ne!(play(0.25, 1), play(0.0, 1), "the repeated actions move the paddle otherwise");
+    for bad in [1.0, -0.1, f32::NAN] {
+        let message = AtariEnv::with_sticky_actions(Game::Pong, 1, bad).err().expect("refused").to_string();
+        assert!(message.contains("sticky actions must be a probability"), "{message}");
+    }
+}

@@ -30,6 +30,11 @@ pub struct EvalArgs {
     /// An episode longer than this many steps is cut (Gymnasium's 108,000 frames)
     #[arg(long, default_value_t = 27_000)]
     max_steps: u64,
+    /// Probability that the emulator repeats the previous action on a frame instead of the
+    /// agent's (0, the default, as the paper trains; 0.25 is Machado et al.'s protocol, under
+    /// which the games differ from one another, where at a small epsilon they are nearly one)
+    #[arg(long, default_value_t = 0.0)]
+    sticky_actions: f32,
     /// Print one JSON object
     #[arg(long)]
     json: bool,
@@ -72,6 +77,9 @@ pub fn open_player(checkpoint: &Path, epsilon: f64) -> Result<(QNetwork, checkpo
 pub fn run(args: EvalArgs) -> Result<()> {
     at_least_one("--episodes", args.episodes as u64)?;
     at_least_one("--max-steps", args.max_steps)?;
+    if !(0.0..1.0).contains(&args.sticky_actions) {
+        anyhow::bail!("--sticky-actions must be a probability from 0 up to (not including) 1, got {}", args.sticky_actions);
+    }
     // Every checkpoint is read first, so that a bad one is named before any is played.
     let mut players = Vec::new();
     for path in &args.checkpoint {
@@ -92,7 +100,7 @@ type Episodes = Vec<(f64, u64, bool)>;
 
 /// Plays `args.episodes` episodes of `game` with `net`, on the emulator and the random actions of `args.seed`.
 fn play(net: &mut QNetwork, game: Game, args: &EvalArgs, bar: &ProgressBar, name: &str) -> Result<Episodes> {
-    let mut env = AtariEnv::new(game, args.seed)?;
+    let mut env = AtariEnv::with_sticky_actions(game, args.seed, args.sticky_actions)?;
     let mut rng = Rng::stream(args.seed, "eval");
     let mut observation = vec![0u8; OBS_LEN];
     let mut episodes = Vec::new();
@@ -141,14 +149,15 @@ fn report(args: &EvalArgs, path: &Path, info: &checkpoint::CheckpointInfo, game:
     if args.json {
         let value = json!({
             "checkpoint": path.display().to_string(), "game": game.name(), "checkpoint_step": info.step,
-            "epsilon": args.epsilon, "seed": args.seed, "returns": returns, "lengths": lengths,
+            "epsilon": args.epsilon, "seed": args.seed, "sticky_actions": args.sticky_actions, "returns": returns, "lengths": lengths,
             "mean": mean, "std": std, "min": min, "max": max, "cut": cuts, "max_steps": args.max_steps,
         });
         println!("{value}");
     } else {
         let cut = if cuts > 0 { format!(" ({cuts} cut at {} steps)", args.max_steps) } else { String::new() };
+        let sticky = if args.sticky_actions > 0.0 { format!(", sticky actions {}", args.sticky_actions) } else { String::new() };
         println!(
-            "{} episodes of {game} (checkpoint at step {}, epsilon {}): mean {mean:.2}, std {std:.2}, min {min}, max {max}{cut}",
+            "{} episodes of {game} (checkpoint at step {}, epsilon {}{sticky}): mean {mean:.2}, std {std:.2}, min {min}, max {max}{cut}",
             returns.len(),
             info.step,
             args.epsilon

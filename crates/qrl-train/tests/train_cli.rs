@@ -161,6 +161,8 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     assert_eq!(lines.iter().map(|l| l["checkpoint_step"].as_u64().unwrap()).collect::<Vec<_>>(), [600, 1500]);
     assert_eq!(lines[1]["returns"], value["returns"], "the last checkpoint (latest) scores as it did alone");
     assert_eq!(lines[1]["lengths"], value["lengths"]);
+    let sticky = ok(train(&["eval", "--checkpoint", &checkpoints[1], "--episodes", "2", "--sticky-actions", "0.25", "--json"]));
+    assert_eq!(serde_json::from_str::<serde_json::Value>(&sticky).unwrap()["sticky_actions"], 0.25, "the evaluation says how it was made");
     let bad = train(&["eval", "--checkpoint", &checkpoints[0], "/nonexistent/model.safetensors", "--json"]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(bad.stdout.is_empty(), "a bad checkpoint is named before any is played");
@@ -228,6 +230,7 @@ fn bad_runs_exit_2_with_a_message() {
         (vec!["eval", "--checkpoint", config.to_str().unwrap()], "not a readable checkpoint".into()),
         (vec!["eval", "--checkpoint", checkpoint, "--episodes", "0"], "--episodes must be at least 1".into()),
         (vec!["eval", "--checkpoint", checkpoint, "--max-steps", "0"], "--max-steps must be at least 1".into()),
+        (vec!["eval", "--checkpoint", checkpoint, "--sticky-actions", "1"], "--sticky-actions must be a probability".into()),
         (
             vec!["record", "--checkpoint", checkpoint, "--episodes", "0", "--out", recording.to_str().unwrap()],
             "--episodes must be at least 1".into(),
