@@ -77,9 +77,6 @@ pub fn open_player(checkpoint: &Path, epsilon: f64) -> Result<(QNetwork, checkpo
 pub fn run(args: EvalArgs) -> Result<()> {
     at_least_one("--episodes", args.episodes as u64)?;
     at_least_one("--max-steps", args.max_steps)?;
-    if !(0.0..1.0).contains(&args.sticky_actions) {
-        anyhow::bail!("--sticky-actions must be a probability from 0 up to (not including) 1, got {}", args.sticky_actions);
-    }
     // Every checkpoint is read first, so that a bad one is named before any is played.
     let mut players = Vec::new();
     for path in &args.checkpoint {

@@ -230,7 +230,10 @@ fn bad_runs_exit_2_with_a_message() {
         (vec!["eval", "--checkpoint", config.to_str().unwrap()], "not a readable checkpoint".into()),
         (vec!["eval", "--checkpoint", checkpoint, "--episodes", "0"], "--episodes must be at least 1".into()),
         (vec!["eval", "--checkpoint", checkpoint, "--max-steps", "0"], "--max-steps must be at least 1".into()),
-        (vec!["eval", "--checkpoint", checkpoint, "--sticky-actions", "1"], "--sticky-actions must be a probability".into()),
+        (
+            vec!["eval", "--checkpoint", checkpoint, "--sticky-actions", "1"],
+            "sticky actions must be a probability from 0 up to (not including) 1, got 1".into(),
+        ),
         (
             vec!["record", "--checkpoint", checkpoint, "--episodes", "0", "--out", recording.to_str().unwrap()],
             "--episodes must be at least 1".into(),
