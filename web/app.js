@@ -103,6 +103,17 @@ function install(modelBytes, recordingPayload) {
   // The largest recorded |feature|: the latent chart's scale for the whole recording.
   state.latentExtent = 0;
   for (const b of state.latentBoxes) if (b) for (const v of [b.whisker_low, b.whisker_high, ...b.outliers]) state.latentExtent = Math.max(state.latentExtent, Math.abs(v));
+  const kind = model.info.model.kind;
+  panels.latent.querySelector("summary").textContent =
+    kind === "hybrid" ? "Latent features (the circuit's input angles)" : kind === "classical" ? "Latent features (the bottleneck's outputs)" : "Latent features (none: this model has no bottleneck)";
+  // Fine-tuning offers the groups this model has (a classical model has `hidden`, not `pqc`).
+  const present = new Set(model.groups);
+  for (const g of GROUPS) {
+    const [on, rate] = [$(`ft-on-${g}`), $(`ft-lr-${g}`)];
+    on.disabled = rate.disabled = !present.has(g);
+    if (on.disabled) on.checked = false;
+    on.parentElement.title = on.disabled ? `this model has no ${g} layer` : "";
+  }
   state.game = model.info.game;
   $("game").value = state.game in GAMES ? state.game : "pong";
   $("scrub").max = String(replay.steps - 1);

@@ -98,6 +98,19 @@ impl Model {
         to_js(&self.info)
     }
 
+    /// The parameter groups the model has (of conv1, conv2, conv3, pre, pqc, hidden, post), in order:
+    /// the groups fine-tuning can train.
+    #[wasm_bindgen(getter)]
+    pub fn groups(&self) -> Vec<String> {
+        let mut groups: Vec<String> = Vec::new();
+        for p in self.net.params() {
+            if groups.last().map(String::as_str) != Some(p.group()) {
+                groups.push(p.group().to_string());
+            }
+        }
+        groups
+    }
+
     #[wasm_bindgen(getter, js_name = parameterCount)]
     pub fn parameter_count(&self) -> usize {
         self.net.parameter_count()

@@ -95,6 +95,7 @@ fn a_checkpoint_gives_the_native_q_values_in_the_browser() {
     let parity: Parity = serde_json::from_str(PARITY_VALUES).unwrap();
     let mut model = Model::from_checkpoint(PARITY_CHECKPOINT).unwrap();
     assert_eq!(model.parameter_count(), 128_251);
+    assert_eq!(model.groups(), ["conv1", "conv2", "conv3", "pre", "pqc", "post"]);
     assert!(model.conv_maps().is_err(), "no conv maps before a forward pass");
     let observation: Vec<u8> = (0..84 * 84 * 4).map(|i| (i * 31 % 251) as u8).collect();
     let q: Vec<f64> = model.forward(&observation).unwrap().into_iter().map(f64::from).collect();
