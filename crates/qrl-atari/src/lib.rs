@@ -122,7 +122,8 @@ impl AtariEnv {
 
     /// As [`AtariEnv::new`], but on every emulator frame the previous action is repeated instead
     /// of the agent's with probability `sticky` (ALE's `repeat_action_probability`; 0.25 is
-    /// Machado et al.'s evaluation protocol, under which no two games are the same).
+    /// Machado et al.'s evaluation protocol, under which no two games are the same). ALE 0.6 does
+    /// not draw the repeats from `seed` alone: such games are not reproducible run to run.
     pub fn with_sticky_actions(game: Game, seed: u64, sticky: f32) -> Result<Self, EnvError> {
         let seed = i32::try_from(seed).map_err(|_| EnvError::Seed(seed))?;
         if !(0.0..1.0).contains(&sticky) {
