@@ -34,21 +34,21 @@ fn read_samples(dir: &Path) -> Result<Samples> {
         bail!("{}: the first line must be env_step,latent_0,latent_1,…, found {:?}", path.display(), header.join(","));
     }
     let mut features = vec![Vec::new(); header.len() - 1];
-    let mut steps = Vec::new();
+    let mut steps: Option<(u64, u64)> = None;
     for (i, line) in lines.enumerate() {
         let cells: Option<Vec<f64>> = line.split(',').map(|v| v.parse::<f64>().ok().filter(|v| v.is_finite())).collect();
         match cells {
             Some(cells) if cells.len() == header.len() => {
-                steps.push(cells[0] as u64);
+                let step = cells[0] as u64;
+                steps = Some((steps.map_or(step, |(first, _)| first), step));
                 features.iter_mut().zip(&cells[1..]).for_each(|(f, &v)| f.push(v));
             }
             _ => bail!("{} line {}: expected {} finite numbers, found {line:?}", path.display(), i + 2, header.len()),
         }
     }
-    if features[0].is_empty() {
+    let Some(steps) = steps else {
         bail!("{}: no samples yet (one is written every {} steps)", path.display(), config.latent_every);
-    }
-    let steps = (steps[0], steps[steps.len() - 1]);
+    };
     Ok(Samples { setting: format!("{} {} ({})", config.game, config.preset, config.model.name()), steps, features })
 }
 

@@ -145,16 +145,13 @@ impl Logs {
     }
 }
 
-/// Cuts every table of the run folder back to `step`; returns the episodes kept.
-fn truncate_tables(dir: &Path, step: u64) -> Result<usize> {
-    let mut episodes = 0;
-    for (name, step_column) in TABLES {
-        let kept = truncate_after(&dir.join(name), step_column, step)?;
-        if name == "episodes.csv" {
-            episodes = kept;
-        }
+/// Cuts every table of the run folder back to `step`; returns the rows each keeps, in the order of `TABLES`.
+fn truncate_tables(dir: &Path, step: u64) -> Result<[usize; TABLES.len()]> {
+    let mut kept = [0; TABLES.len()];
+    for (rows, (name, step_column)) in kept.iter_mut().zip(TABLES) {
+        *rows = truncate_after(&dir.join(name), step_column, step)?;
     }
-    Ok(episodes)
+    Ok(kept)
 }
 
 /// Said once per session when a whole logging interval of updates saw no live conv feature: the
@@ -569,7 +566,7 @@ impl Run {
         self.sample = meta.sample;
         self.counters = meta.counters;
         let step = self.counters.step;
-        let episodes = truncate_tables(&self.dir, step)?;
+        let [episodes, ..] = truncate_tables(&self.dir, step)?;
         if episodes as u64 != self.counters.episodes {
             eprintln!("note: episodes.csv holds {episodes} episodes up to step {step}, the checkpoint counted {}", self.counters.episodes);
         }
