@@ -147,6 +147,13 @@ impl Conv2d {
         (PIECE_BYTES / (self.positions() * self.patch_len() * 4)).max(1)
     }
 
+    /// The matrix products (m, k, n) of one piece: the forward product, the weight gradient and
+    /// the input gradient, as `linalg::gemm` gets them (`train bench gemm` times them).
+    pub fn products(&self) -> [(&'static str, usize, usize, usize); 3] {
+        let (rows, patch) = (self.piece() * self.positions(), self.patch_len());
+        [("forward", rows, patch, self.out_c), ("weight_grad", patch, rows, self.out_c), ("input_grad", rows, self.out_c, patch)]
+    }
+
     /// Fills `cols` with the im2col rows of samples `first..first + count` of `input`.
     fn im2col(&self, input: ConvInput, first: usize, count: usize, cols: &mut Vec<f32>) {
         let (k, s, c) = (self.kernel, self.stride, self.in_c);

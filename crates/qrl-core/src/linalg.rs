@@ -4,11 +4,12 @@
 //! Every activation in the models is a row-major `[rows, cols]` slice; a transposed operand is the
 //! same slice read with swapped strides, so no product copies its (large) inputs.
 //!
-//! Natively on a processor with AVX-512, the products whose output width is a multiple of 16 and
-//! whose inner dimension is long (every conv layer's forward product and weight gradient, and the
-//! widest dense products) run on the kernel in `avx512`; the rest, and all of the browser's
-//! products, go to matrixmultiply. The kernel reads its left operand in place, with any strides
-//! (a broadcast per element, no packed copy), and sums every output element in one fixed order.
+//! Natively on a processor with AVX-512 or AVX2 and FMA, the products whose output width is a
+//! multiple of 16 and whose inner dimension is long (every conv layer's forward product and weight
+//! gradient, and the widest dense products) run on the kernel in `simd`; the rest, and all of the
+//! browser's products, go to matrixmultiply. The kernel reads its left operand in place, with any
+//! strides (a broadcast per element, no packed copy), and sums every output element in one fixed
+//! order, the same on either vector width.
 //!
 //! Why not nalgebra's `gemm`, which calls the same matrixmultiply for large matrices: for small
 //! ones (any side of 5 or less, e.g. a batch of one) nalgebra 0.35 falls back to its own loops,
@@ -58,12 +59,30 @@ pub fn gemm(alpha: f32, a: Operand, b: Operand, beta: f32, c: &mut [f32]) {
     assert_eq!(c.len(), m * n, "gemm: output has the wrong size");
     // The kernel reads op(b) row by row, so a transposed right operand goes to matrixmultiply
     // (the conv layers hand their input gradients W^T already transposed).
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-    if !b.transposed && avx512::takes(m, k, n) {
+    #[cfg(all(target_arch = "x86_64", any(target_feature = "avx512f", all(target_feature = "avx2", target_feature = "fma"))))]
+    if !b.transposed && simd::takes(m, k, n) {
         let (rsa, csa) = a.strides();
-        avx512::gemm(avx512::Product { m, n, k, alpha, a: a.data, rsa, csa, b: b.data, beta, c });
+        simd::gemm(simd::Product { m, n, k, alpha, a: a.data, rsa, csa, b: b.data, beta, c });
         return;
     }
+    gemm_matrixmultiply(alpha, a, b, beta, c);
+}
+
+/// The kernel [`gemm`] runs a product of these dimensions on: "avx512", "avx2" or "matrixmultiply".
+pub fn kernel_for(m: usize, k: usize, n: usize, b_transposed: bool) -> &'static str {
+    #[cfg(all(target_arch = "x86_64", any(target_feature = "avx512f", all(target_feature = "avx2", target_feature = "fma"))))]
+    if !b_transposed && simd::takes(m, k, n) {
+        return simd::UNIT;
+    }
+    let _ = (m, k, n, b_transposed);
+    "matrixmultiply"
+}
+
+/// The same product on matrixmultiply alone, whatever the processor (`train bench gemm` compares).
+pub fn gemm_matrixmultiply(alpha: f32, a: Operand, b: Operand, beta: f32, c: &mut [f32]) {
+    let ((m, k), (k2, n)) = (a.shape(), b.shape());
+    assert_eq!(k, k2, "gemm: inner dimensions differ");
+    assert_eq!(c.len(), m * n, "gemm: output has the wrong size");
     let ((rsa, csa), (rsb, csb)) = (a.strides(), b.strides());
     // SAFETY: Operand::new checked that each slice holds its rows x cols elements, the strides
     // address exactly those, and `c` holds m x n elements written with strides (n, 1).
@@ -83,11 +102,14 @@ pub fn transpose(a: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     t
 }
 
-/// `c = alpha * a b + beta * c` on AVX-512: register tiles of up to 14 rows by 32 columns (or 7 by
-/// 64), the inner dimension in blocks of 256 so that a block of `b` stays in the L1 cache while
-/// the tiles of `a` beside it stream past.
-#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-pub mod avx512 {
+/// `c = alpha * a b + beta * c` on the processor's widest vectors, AVX-512 or AVX2 with FMA:
+/// register tiles of several rows by a few vectors of columns, the inner dimension in blocks of
+/// 256 so that a block of `b` stays in the L1 cache while the tiles of `a` beside it stream past.
+///
+/// Every output element is summed in the same order on both (a fused multiply-add per inner
+/// index, block by block), so the two give the same bits: a run repeats itself on either.
+#[cfg(all(target_arch = "x86_64", any(target_feature = "avx512f", all(target_feature = "avx2", target_feature = "fma"))))]
+pub mod simd {
     use std::arch::x86_64::*;
 
     const KC: usize = 256;
@@ -97,6 +119,89 @@ pub mod avx512 {
     /// matrixmultiply's packed layout writes faster.
     pub fn takes(m: usize, k: usize, n: usize) -> bool {
         n.is_multiple_of(16) && m > 0 && k >= 128 && n > 0
+    }
+
+    /// The name of the vector unit the kernel runs on.
+    pub const UNIT: &str = if cfg!(target_feature = "avx512f") { "avx512" } else { "avx2" };
+
+    /// One vector register of `LANES` floats, and the few operations the kernel needs.
+    #[derive(Clone, Copy)]
+    struct V(#[cfg(target_feature = "avx512f")] __m512, #[cfg(not(target_feature = "avx512f"))] __m256);
+
+    #[cfg(target_feature = "avx512f")]
+    impl V {
+        const LANES: usize = 16;
+        /// Register tiles, by output width: (vectors of columns, rows); up to 28 of the 32
+        /// registers accumulate, the rest hold a row of `b` and a broadcast of `a`.
+        fn tile_shape(n: usize) -> (usize, usize) {
+            if n.is_multiple_of(64) {
+                (4, 7)
+            } else if n.is_multiple_of(32) {
+                (2, 14)
+            } else {
+                (1, 14)
+            }
+        }
+        #[inline(always)]
+        unsafe fn zero() -> Self {
+            Self(_mm512_setzero_ps())
+        }
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> Self {
+            Self(_mm512_set1_ps(x))
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> Self {
+            Self(_mm512_loadu_ps(p))
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f32) {
+            _mm512_storeu_ps(p, self.0)
+        }
+        /// self * b + c, rounded once.
+        #[inline(always)]
+        unsafe fn mul_add(self, b: Self, c: Self) -> Self {
+            Self(_mm512_fmadd_ps(self.0, b.0, c.0))
+        }
+        #[inline(always)]
+        unsafe fn mul(self, b: Self) -> Self {
+            Self(_mm512_mul_ps(self.0, b.0))
+        }
+    }
+
+    #[cfg(not(target_feature = "avx512f"))]
+    impl V {
+        const LANES: usize = 8;
+        /// Register tiles, by output width: (vectors of columns, rows); of the 16 registers, 12
+        /// accumulate, the rest hold a row of `b` and a broadcast of `a`.
+        fn tile_shape(_n: usize) -> (usize, usize) {
+            (2, 6)
+        }
+        #[inline(always)]
+        unsafe fn zero() -> Self {
+            Self(_mm256_setzero_ps())
+        }
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> Self {
+            Self(_mm256_set1_ps(x))
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> Self {
+            Self(_mm256_loadu_ps(p))
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f32) {
+            _mm256_storeu_ps(p, self.0)
+        }
+        /// self * b + c, rounded once.
+        #[inline(always)]
+        unsafe fn mul_add(self, b: Self, c: Self) -> Self {
+            Self(_mm256_fmadd_ps(self.0, b.0, c.0))
+        }
+        #[inline(always)]
+        unsafe fn mul(self, b: Self) -> Self {
+            Self(_mm256_mul_ps(self.0, b.0))
+        }
     }
 
     /// `c[m, n] = alpha * A b + beta * c`: A's element (i, p) is `a[i * rsa + p * csa]`, `b` is
@@ -120,12 +225,12 @@ pub mod avx512 {
         assert!(b.len() == k * n && c.len() == m * n);
         // Every element A reads lies in `a`: the largest offset is at (m-1, k-1) for nonnegative strides.
         assert!(rsa >= 0 && csa >= 0 && (m - 1) as isize * rsa + (k - 1) as isize * csa < a.len() as isize);
-        let (nv, mr) = (vectors_per_tile(n), rows_per_tile(n));
+        let (nv, mr) = V::tile_shape(n);
         let mut k0 = 0;
         while k0 < k {
             let kc = KC.min(k - k0);
             let beta = if k0 == 0 { beta } else { 1.0 };
-            for col in (0..n).step_by(16 * nv) {
+            for col in (0..n).step_by(V::LANES * nv) {
                 let mut i = 0;
                 while i < m {
                     let height = mr.min(m - i);
@@ -143,22 +248,7 @@ pub mod avx512 {
         }
     }
 
-    /// A tile is `rows_per_tile(n)` rows by 16 x `vectors_per_tile(n)` columns: up to 28 of the
-    /// 32 vector registers accumulate, the rest hold a row of `b` and a broadcast of `a`.
-    fn vectors_per_tile(n: usize) -> usize {
-        if n.is_multiple_of(64) {
-            4
-        } else if n.is_multiple_of(32) {
-            2
-        } else {
-            1
-        }
-    }
-    fn rows_per_tile(n: usize) -> usize {
-        28 / vectors_per_tile(n).max(2)
-    }
-
-    /// Picks the kernel instance for a tile of `rows` x `16 nv`.
+    /// Picks the kernel instance for a tile of `rows` x `LANES nv`.
     #[allow(clippy::too_many_arguments)]
     unsafe fn tile(
         rows: usize,
@@ -178,18 +268,24 @@ pub mod avx512 {
             ($nv:literal; $($r:literal)*) => {
                 match rows {
                     $($r => kernel::<$r, $nv>(kc, a, rsa, csa, b, ldb, c, ldc, alpha, beta),)*
-                    _ => unreachable!("a tile has 1 to 14 rows"),
+                    _ => unreachable!("no tile has {rows} rows"),
                 }
             };
         }
+        #[cfg(target_feature = "avx512f")]
         match nv {
             4 => dispatch!(4; 1 2 3 4 5 6 7),
             2 => dispatch!(2; 1 2 3 4 5 6 7 8 9 10 11 12 13 14),
             _ => dispatch!(1; 1 2 3 4 5 6 7 8 9 10 11 12 13 14),
         }
+        #[cfg(not(target_feature = "avx512f"))]
+        {
+            debug_assert_eq!(nv, 2);
+            dispatch!(2; 1 2 3 4 5 6)
+        }
     }
 
-    /// c[R, 16 NV] = alpha * a[R, kc] b[kc, 16 NV] + beta * c, the accumulators in registers.
+    /// c[R, LANES NV] = alpha * a[R, kc] b[kc, LANES NV] + beta * c, the accumulators in registers.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     unsafe fn kernel<const R: usize, const NV: usize>(
@@ -204,29 +300,29 @@ pub mod avx512 {
         alpha: f32,
         beta: f32,
     ) {
-        let mut acc = [[_mm512_setzero_ps(); NV]; R];
+        let mut acc = [[V::zero(); NV]; R];
         let (mut a, mut b) = (a, b);
         for _ in 0..kc {
-            let mut bv = [_mm512_setzero_ps(); NV];
+            let mut bv = [V::zero(); NV];
             for (v, bv) in bv.iter_mut().enumerate() {
-                *bv = _mm512_loadu_ps(b.add(16 * v));
+                *bv = V::load(b.add(V::LANES * v));
             }
             for (r, acc) in acc.iter_mut().enumerate() {
-                let x = _mm512_set1_ps(*a.offset(r as isize * rsa));
+                let x = V::splat(*a.offset(r as isize * rsa));
                 for v in 0..NV {
-                    acc[v] = _mm512_fmadd_ps(x, bv[v], acc[v]);
+                    acc[v] = x.mul_add(bv[v], acc[v]);
                 }
             }
             a = a.offset(csa);
             b = b.add(ldb);
         }
-        let alpha = _mm512_set1_ps(alpha);
+        let alpha = V::splat(alpha);
         for (r, acc) in acc.iter().enumerate() {
             for (v, &sum) in acc.iter().enumerate() {
-                let out = c.add(r * ldc + 16 * v);
-                let scaled = _mm512_mul_ps(alpha, sum);
-                let value = if beta == 0.0 { scaled } else { _mm512_fmadd_ps(_mm512_set1_ps(beta), _mm512_loadu_ps(out), scaled) };
-                _mm512_storeu_ps(out, value);
+                let out = c.add(r * ldc + V::LANES * v);
+                let scaled = alpha.mul(sum);
+                let value = if beta == 0.0 { scaled } else { V::splat(beta).mul_add(V::load(out), scaled) };
+                value.store(out);
             }
         }
     }
@@ -249,7 +345,7 @@ mod tests {
     #[test]
     fn every_transpose_combination_matches_the_naive_product() {
         let mut rng = crate::rng::Rng::seed(1);
-        // The last six take the AVX-512 kernel where there is one (with b as stored): output
+        // The last six take the vector kernel where there is one (with b as stored): output
         // widths of one, two, three and four vectors, tiles cut short, several inner blocks.
         let shapes = [
             (2, 3, 4),
@@ -263,8 +359,8 @@ mod tests {
             (300, 257, 64),
             (1030, 600, 96),
         ];
-        #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-        assert!(shapes[4..].iter().all(|&(m, k, n)| avx512::takes(m, k, n)));
+        #[cfg(all(target_arch = "x86_64", any(target_feature = "avx512f", all(target_feature = "avx2", target_feature = "fma"))))]
+        assert!(shapes[4..].iter().all(|&(m, k, n)| simd::takes(m, k, n)));
         for (m, k, n) in shapes {
             let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
             let b: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
@@ -287,6 +383,49 @@ mod tests {
             gemm(2.0, Operand::new(&a, m, k), Operand::new(&b, k, n), 1.0, &mut c);
             let err = c.iter().zip(&expected).map(|(x, y)| (x - 3.0 * y).abs()).fold(0.0, f32::max);
             assert!(err < 1e-3);
+        }
+    }
+
+    /// What the vector kernel computes for each output element, one scalar at a time: a fused
+    /// multiply-add per inner index in blocks of 256, each block's sum scaled by alpha and added
+    /// to beta (then 1) times what is there.
+    fn in_kernel_order(alpha: f32, a: &[f32], (m, k): (usize, usize), b: &[f32], n: usize, beta: f32, c: &mut [f32]) {
+        for i in 0..m {
+            for j in 0..n {
+                for (block, k0) in (0..k).step_by(256).enumerate() {
+                    let mut sum = 0.0f32;
+                    for p in k0..k.min(k0 + 256) {
+                        sum = a[i * k + p].mul_add(b[p * n + j], sum);
+                    }
+                    let beta = if block == 0 { beta } else { 1.0 };
+                    let scaled = alpha * sum;
+                    c[i * n + j] = if beta == 0.0 { scaled } else { beta.mul_add(c[i * n + j], scaled) };
+                }
+            }
+        }
+    }
+
+    #[test]
+    #[cfg(all(target_arch = "x86_64", any(target_feature = "avx512f", all(target_feature = "avx2", target_feature = "fma"))))]
+    fn the_vector_kernel_gives_the_same_bits_as_its_order_written_out() {
+        let mut rng = crate::rng::Rng::seed(2);
+        // The conv products of the paper's stack, one piece each (see Conv2d::products), and tiles cut short.
+        for (m, k, n) in [(400, 256, 32), (256, 400, 32), (243, 512, 64), (512, 243, 64), (196, 576, 64), (13, 700, 16), (7, 129, 48)] {
+            assert!(simd::takes(m, k, n));
+            let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
+            let b: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
+            let at = transpose(&a, m, k);
+            let start: Vec<f32> = (0..m * n).map(|_| rng.normal() as f32).collect();
+            for (alpha, beta) in [(1.0, 0.0), (0.5, 0.75)] {
+                let mut expected = start.clone();
+                in_kernel_order(alpha, &a, (m, k), &b, n, beta, &mut expected);
+                for (case, oa) in [Operand::new(&a, m, k), Operand::new(&at, k, m).t()].into_iter().enumerate() {
+                    let mut c = start.clone();
+                    gemm(alpha, oa, Operand::new(&b, k, n), beta, &mut c);
+                    let differ = c.iter().zip(&expected).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
+                    assert_eq!(differ, 0, "({m}, {k}, {n}) alpha {alpha} beta {beta} case {case} on {}", simd::UNIT);
+                }
+            }
         }
     }
 }

@@ -385,6 +385,11 @@ impl QNetwork {
         [layer("conv1", &self.conv1, &self.a1[..]), layer("conv2", &self.conv2, &self.a2[..]), layer("conv3", &self.conv3, &self.a3[..])]
     }
 
+    /// The conv stack's layers, by name.
+    pub fn conv_layers(&self) -> [(&'static str, &Conv2d); 3] {
+        [("conv1", &self.conv1), ("conv2", &self.conv2), ("conv3", &self.conv3)]
+    }
+
     pub fn batch(&self) -> usize {
         self.batch
     }

@@ -24,6 +24,9 @@ enum BenchWhat {
     /// and 64, and the action-selection forward pass at batch 1, for q-baseline, c-baseline and
     /// mnih; and Adam alone on mnih's weights when their moments have decayed to subnormals
     Model,
+    /// GFLOP/s of each matrix product of the conv stack (forward, weight and input gradient, one
+    /// piece as a thread gets it), through `linalg::gemm` and through matrixmultiply alone
+    Gemm,
     /// Environment steps per second: the emulator with the paper's wrapper alone, and the whole
     /// training loop of q-baseline after its warm-up (learning every 4 steps, batch 64)
     Env,
@@ -34,6 +37,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         BenchWhat::Circuit => bench_circuit(),
         BenchWhat::Model => bench_model(),
         BenchWhat::Env => bench_env(),
+        BenchWhat::Gemm => bench_gemm(),
     }
 }
 
@@ -130,6 +134,35 @@ fn bench_model() -> Result<()> {
     let ms = median_ms(|| learner.adam.update(learner.online.params_mut()));
     let weights: usize = learner.online.params().iter().map(|p| p.value.len()).sum();
     println!("{}", json!({"name": "adam_subnormal_moments", "model": "mnih", "weights": weights, "ms": round_ms(ms)}));
+    Ok(())
+}
+
+fn bench_gemm() -> Result<()> {
+    use qrl_core::linalg::{gemm, gemm_matrixmultiply, kernel_for, Operand};
+    use qrl_core::model::QNetwork;
+    let network = QNetwork::new(ModelConfig::hybrid(4, 4, 3), 0)?;
+    let mut rng = Rng::seed(0);
+    for (layer, conv) in network.conv_layers() {
+        for (product, m, k, n) in conv.products() {
+            let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
+            let b: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
+            let mut c = vec![0.0; m * n];
+            let gflop = 2.0 * (m * k * n) as f64 / 1e9;
+            let (a, b) = (Operand::new(&a, m, k), Operand::new(&b, k, n));
+            type Product = fn(f32, Operand, Operand, f32, &mut [f32]);
+            let routes: [(&str, &str, Product); 2] =
+                [("gemm", kernel_for(m, k, n, false), gemm), ("matrixmultiply", "matrixmultiply", gemm_matrixmultiply)];
+            for (route, kernel, product_fn) in routes {
+                let ms = median_ms(|| product_fn(1.0, a, b, 0.0, &mut c));
+                let gflops = (gflop / (ms / 1e3) * 10.0).round() / 10.0;
+                let shape = json!({"m": m, "k": k, "n": n});
+                println!(
+                    "{}",
+                    json!({"name": "gemm", "layer": layer, "product": product, "shape": shape, "route": route, "kernel": kernel, "ms": round_ms(ms), "gflop_per_s": gflops})
+                );
+            }
+        }
+    }
     Ok(())
 }
 

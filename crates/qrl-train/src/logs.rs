@@ -72,6 +72,28 @@ fn migrate(path: &Path, header: &[&str]) -> Result<()> {
     crate::persist::write_atomic(path, out.as_bytes())
 }
 
+/// The values of the column `name`, one per row (none when the table is not there; an empty cell is NaN).
+pub fn read_column(path: &Path, name: &str) -> Result<Vec<f64>> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let reader = BufReader::new(File::open(path).with_context(|| format!("reading {}", path.display()))?);
+    let mut lines = reader.lines();
+    let header = lines.next().transpose()?.unwrap_or_default();
+    let column = header.split(',').position(|c| c == name).with_context(|| format!("{} has no column {name}", path.display()))?;
+    lines
+        .enumerate()
+        .map(|(i, line)| {
+            let line = line?;
+            let cell = line.split(',').nth(column).unwrap_or("");
+            if cell.is_empty() {
+                return Ok(f64::NAN);
+            }
+            cell.parse().with_context(|| format!("{} line {}: {name} is {cell:?}, not a number", path.display(), i + 2))
+        })
+        .collect()
+}
+
 /// Keeps the header and the rows whose `step_column` is at most `step`; returns how many rows remain.
 pub fn truncate_after(path: &Path, step_column: usize, step: u64) -> Result<usize> {
     if !path.exists() {

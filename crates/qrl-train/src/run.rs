@@ -9,7 +9,7 @@
 //! all a resumed run needs to go on exactly as if it had never stopped.
 
 use crate::config::TrainConfig;
-use crate::logs::{truncate_after, Events, Table};
+use crate::logs::{read_column, truncate_after, Events, Table};
 use crate::persist::{self, MODEL_FILE, REPLAY_FILE, STATE_FILE};
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -237,6 +237,13 @@ impl Run {
         self.counters.elapsed + self.session_start.elapsed().as_secs_f64()
     }
 
+    /// Whether the replay memory holds the warm-up's worth of frames. A fresh run always does past
+    /// the warm-up; a run resumed without its memory refills it first (acting as it would, learning
+    /// nothing), so that its first minibatches are not drawn from a handful of transitions.
+    fn memory_ready(&self) -> bool {
+        self.replay.len() as u64 >= self.config.warmup_steps.min(self.config.replay_capacity as u64)
+    }
+
     /// Epsilon-greedy on the online network.
     fn act(&mut self, epsilon: f64) -> Result<usize> {
         if let Some(random) = crate::eval::explore(&mut self.explore, epsilon) {
@@ -278,7 +285,7 @@ impl Run {
             if outcome.done {
                 self.end_episode(epsilon)?;
             }
-            if step > config.warmup_steps && step.is_multiple_of(config.train_every) {
+            if step > config.warmup_steps && self.memory_ready() && step.is_multiple_of(config.train_every) {
                 self.replay.sample(&mut self.sample, config.batch_size, &mut self.batch)?;
                 let stats = self
                     .learner
@@ -491,11 +498,15 @@ impl Run {
 
     /// Continues from a checkpoint folder: weights, optimiser, target, RNGs, counters, the
     /// emulator mid-episode, the replay memory; the CSVs are cut back to the checkpoint's step.
+    /// A checkpoint of weights alone is continued by [`Run::restart_from_weights`].
     fn restore(&mut self, dir: &Path) -> Result<()> {
         let bad = |what: String| anyhow!("cannot resume from {}: {what}", dir.display());
         let model = std::fs::read(dir.join(MODEL_FILE)).with_context(|| format!("reading {}", dir.join(MODEL_FILE).display()))?;
         let (online, info) =
             checkpoint::load_expecting(&model, &self.config.model_config(), self.config.game.name()).map_err(|e| bad(e.to_string()))?;
+        if !dir.join(STATE_FILE).exists() {
+            return self.restart_from_weights(dir, online, info.step);
+        }
         let state = std::fs::read(dir.join(STATE_FILE)).with_context(|| format!("reading {}", dir.join(STATE_FILE).display()))?;
         let tensors = SafeTensors::deserialize(&state).map_err(|e| bad(format!("state file: {e}")))?;
         let (_, header) = SafeTensors::read_metadata(&state).map_err(|e| bad(format!("state file: {e}")))?;
@@ -559,7 +570,11 @@ impl Run {
             self.replay = replay;
         } else {
             // Without the memory, the resumed run refills it: it continues, but not exactly.
-            eprintln!("note: {} has no replay memory; the resumed run starts it empty", dir.display());
+            eprintln!(
+                "note: {} has no replay memory; the resumed run refills it for {} steps before it learns again",
+                dir.display(),
+                self.config.warmup_steps.min(self.config.replay_capacity as u64)
+            );
             self.replay.start_episode(self.env.frame());
         }
         self.explore = meta.explore;
@@ -570,6 +585,42 @@ impl Run {
         if episodes as u64 != self.counters.episodes {
             eprintln!("note: episodes.csv holds {episodes} episodes up to step {step}, the checkpoint counted {}", self.counters.episodes);
         }
+        Ok(())
+    }
+
+    /// Continues from a checkpoint that holds only its weights (`model.safetensors`: what a run
+    /// folder keeps in the repository, or what the page's fine-tuning downloads). The step is the
+    /// checkpoint's, so the schedules go on from there; the target network is the online one,
+    /// Adam starts again, the random generators are new streams of the seed for this step, the
+    /// game starts a new episode and the replay memory refills before the run learns again. The
+    /// episode count and the recent returns come from `episodes.csv`, cut back to the step.
+    fn restart_from_weights(&mut self, dir: &Path, online: qrl_core::model::QNetwork, step: u64) -> Result<()> {
+        let seed = self.config.seed;
+        self.learner.online = online;
+        self.learner.sync_target();
+        self.explore = Rng::stream(seed, &format!("exploration from step {step}"));
+        self.sample = Rng::stream(seed, &format!("replay from step {step}"));
+        let first = self.env.reset().to_vec();
+        self.stack.reset(&first);
+        self.replay.start_episode(&first);
+        truncate_tables(&self.dir, step)?;
+        let returns = read_column(&self.dir.join("episodes.csv"), "return")?;
+        let updates = read_column(&self.dir.join("train.csv"), "updates")?;
+        let wall_time = read_column(&self.dir.join("episodes.csv"), "wall_time")?;
+        self.counters = Counters {
+            step,
+            updates: updates.last().map_or(0, |&u| u as u64),
+            episodes: returns.len() as u64,
+            recent_returns: returns.iter().rev().take(100).rev().copied().collect(),
+            elapsed: wall_time.last().copied().filter(|t| t.is_finite()).unwrap_or(0.0),
+            ..Counters::default()
+        };
+        eprintln!(
+            "note: {} holds the weights only (no {STATE_FILE}): the run goes on from step {step} with the target network \
+             set to these weights, Adam started again, a new episode and new random streams; it continues, but not as \
+             the run would have",
+            dir.display()
+        );
         Ok(())
     }
 }

@@ -186,6 +186,51 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
 }
 
 #[test]
+fn a_run_resumed_without_its_replay_memory_refills_it_before_it_learns() {
+    let root = tempfile::tempdir().unwrap();
+    let run = root.path().join("run");
+    small_run(&run, "5", "600");
+    std::fs::remove_file(run.join("checkpoints/step-00000600/replay.bin.gz")).unwrap();
+    let out = train(&["--resume", run.to_str().unwrap(), "--steps", "1400", "--quiet"]);
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(stderr.contains("has no replay memory; the resumed run refills it for 300 steps"), "{stderr}");
+    ok(out);
+    // `updates` is cumulative; SMALL learns every 4 steps once 300 frames are in memory.
+    let updates: Vec<(u64, u64)> = train_rows(&run).iter().map(|r| (r[0].parse().unwrap(), r[1].parse().unwrap())).collect();
+    let at = |step: u64| updates.iter().find(|(s, _)| *s == step).map(|(_, u)| *u).unwrap();
+    assert_eq!(at(600), 75, "(600 - 300) / 4 updates before the checkpoint");
+    assert_eq!(at(800), at(600), "no update while the memory refills: {updates:?}");
+    assert!(at(1000) > at(800) && at(1400) - at(1000) == 100, "then learning every 4 steps again: {updates:?}");
+}
+
+#[test]
+fn a_run_resumed_from_its_weights_alone_goes_on_from_their_step() {
+    let root = tempfile::tempdir().unwrap();
+    let run = root.path().join("run");
+    small_run(&run, "5", "600");
+    let before = episodes(&run);
+    for file in ["state.safetensors", "replay.bin.gz"] {
+        std::fs::remove_file(run.join("checkpoints/step-00000600").join(file)).unwrap();
+    }
+    let out = train(&["--resume", run.to_str().unwrap(), "--steps", "1400", "--quiet"]);
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(stderr.contains("holds the weights only (no state.safetensors): the run goes on from step 600"), "{stderr}");
+    ok(out);
+    let after = episodes(&run);
+    assert_eq!(after[..before.len()], before[..], "the episodes before the checkpoint are kept");
+    let next = &after[before.len()];
+    assert_eq!(next[0], (before.len() + 1).to_string(), "episodes go on being counted: {next:?}");
+    let (step, epsilon): (f64, f64) = (next[1].parse().unwrap(), next[4].parse().unwrap());
+    // SMALL's schedule: from 1 to 0.01 over the 1000 steps after a warm-up of 300.
+    let scheduled = 1.0 - 0.99 * (step - 300.0) / 1000.0;
+    assert!(step > 600.0 && (epsilon - scheduled.max(0.01)).abs() < 2e-3, "epsilon goes on from step 600: {next:?}");
+    let updates: Vec<(u64, u64)> = train_rows(&run).iter().map(|r| (r[0].parse().unwrap(), r[1].parse().unwrap())).collect();
+    let at = |step: u64| updates.iter().find(|(s, _)| *s == step).map(|(_, u)| *u).unwrap();
+    assert_eq!((at(600), at(800)), (75, 75), "updates are counted on, after the memory refilled: {updates:?}");
+    assert_eq!(at(1400) - at(1000), 100, "{updates:?}");
+}
+
+#[test]
 fn dry_run_prints_the_resolved_config_and_parameter_count() {
     let json = ok(train(&["--game", "pong", "--preset", "c-baseline", "--lr-post", "0.01", "--dry-run", "--json"]));
     let value: serde_json::Value = serde_json::from_str(&json).unwrap();
