@@ -241,7 +241,11 @@ impl Run {
     /// the warm-up; a run resumed without its memory refills it first (acting as it would, learning
     /// nothing), so that its first minibatches are not drawn from a handful of transitions.
     fn memory_ready(&self) -> bool {
-        self.replay.len() as u64 >= self.config.warmup_steps.min(self.config.replay_capacity as u64)
+        self.replay.len() as u64 >= self.frames_before_learning()
+    }
+
+    fn frames_before_learning(&self) -> u64 {
+        self.config.warmup_steps.min(self.config.replay_capacity as u64)
     }
 
     /// Epsilon-greedy on the online network.
@@ -573,7 +577,7 @@ impl Run {
             eprintln!(
                 "note: {} has no replay memory; the resumed run refills it for {} steps before it learns again",
                 dir.display(),
-                self.config.warmup_steps.min(self.config.replay_capacity as u64)
+                self.frames_before_learning()
             );
             self.replay.start_episode(self.env.frame());
         }
@@ -617,9 +621,10 @@ impl Run {
         };
         eprintln!(
             "note: {} holds the weights only (no {STATE_FILE}): the run goes on from step {step} with the target network \
-             set to these weights, Adam started again, a new episode and new random streams; it continues, but not as \
-             the run would have",
-            dir.display()
+             set to these weights, Adam started again, a new episode and new random streams, and the replay memory \
+             refills for {} steps before it learns again; it continues, but not as the run would have",
+            dir.display(),
+            self.frames_before_learning()
         );
         Ok(())
     }

@@ -215,6 +215,7 @@ fn a_run_resumed_from_its_weights_alone_goes_on_from_their_step() {
     let out = train(&["--resume", run.to_str().unwrap(), "--steps", "1400", "--quiet"]);
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(stderr.contains("holds the weights only (no state.safetensors): the run goes on from step 600"), "{stderr}");
+    assert!(stderr.contains("the replay memory refills for 300 steps"), "{stderr}");
     ok(out);
     let after = episodes(&run);
     assert_eq!(after[..before.len()], before[..], "the episodes before the checkpoint are kept");
