@@ -592,8 +592,8 @@ impl Run {
         Ok(())
     }
 
-    /// Continues from a checkpoint that holds only its weights (`model.safetensors`: what a run
-    /// folder keeps in the repository, or what the page's fine-tuning downloads). The step is the
+    /// Continues from a checkpoint that holds only its weights (`model.safetensors`: what
+    /// `results/` keeps of a long run, so that it outlives its machine). The step is the
     /// checkpoint's, so the schedules go on from there; the target network is the online one,
     /// Adam starts again, the random generators are new streams of the seed for this step, the
     /// game starts a new episode and the replay memory refills before the run learns again. The
