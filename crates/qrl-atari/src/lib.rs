@@ -65,13 +65,17 @@ impl std::str::FromStr for Game {
     }
 }
 
+/// The largest seed: the emulator gets `seed + 1` as its `random_seed`, a positive 32-bit integer,
+/// because ALE takes 0 to mean "seed from the clock".
+pub const MAX_SEED: u64 = i32::MAX as u64 - 1;
+
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
     #[error("could not write the {0} ROM for the emulator: {1}")]
     Rom(Game, std::io::Error),
     #[error("action {0} is not one of the agent's {n} actions", n = ACTIONS.len())]
     Action(usize),
-    #[error("seed {0} is too large: the emulator's random_seed is a 32-bit integer, so use 0 to {max}", max = i32::MAX)]
+    #[error("seed {0} is too large: the emulator's random_seed is a 32-bit integer, so use 0 to {max}", max = MAX_SEED)]
     Seed(u64),
     #[error("sticky actions must be a probability from 0 up to (not including) 1, got {0}")]
     Sticky(f32),
@@ -122,10 +126,10 @@ impl AtariEnv {
 
     /// As [`AtariEnv::new`], but on every emulator frame the previous action is repeated instead
     /// of the agent's with probability `sticky` (ALE's `repeat_action_probability`; 0.25 is
-    /// Machado et al.'s evaluation protocol, under which no two games are the same). ALE 0.6 does
-    /// not draw the repeats from `seed` alone: such games are not reproducible run to run.
+    /// Machado et al.'s evaluation protocol, under which no two games are the same); the repeats
+    /// are drawn from `seed`, so the same seed plays the same games.
     pub fn with_sticky_actions(game: Game, seed: u64, sticky: f32) -> Result<Self, EnvError> {
-        let seed = i32::try_from(seed).map_err(|_| EnvError::Seed(seed))?;
+        let ale_seed = if seed <= MAX_SEED { seed as i32 + 1 } else { return Err(EnvError::Seed(seed)) };
         if !(0.0..1.0).contains(&sticky) {
             return Err(EnvError::Sticky(sticky));
         }
@@ -139,7 +143,7 @@ impl AtariEnv {
         let ale = unsafe {
             ale_sys::setLoggerMode(2); // errors only
             let ale = ale_sys::ALE_new();
-            ale_sys::setInt(ale, key("random_seed").as_ptr(), seed);
+            ale_sys::setInt(ale, key("random_seed").as_ptr(), ale_seed);
             ale_sys::setFloat(ale, key("repeat_action_probability").as_ptr(), sticky);
             ale_sys::setInt(ale, key("frame_skip").as_ptr(), 1);
             ale_sys::loadROM(ale, path.as_ptr());

@@ -124,9 +124,9 @@ fn a_saved_state_carries_over_into_the_next_episode() {
 
 #[test]
 fn a_seed_or_action_the_emulator_cannot_take_is_an_error_naming_it() {
-    let largest = i32::MAX as u64;
-    let message = AtariEnv::new(Game::Pong, largest + 1).err().expect("a seed above i32::MAX is refused").to_string();
-    assert!(message.contains("seed 2147483648") && message.contains("0 to 2147483647"), "{message}");
+    let largest = qrl_atari::MAX_SEED;
+    let message = AtariEnv::new(Game::Pong, largest + 1).err().expect("a seed above MAX_SEED is refused").to_string();
+    assert!(message.contains("seed 2147483647") && message.contains("0 to 2147483646"), "{message}");
     let mut env = AtariEnv::new(Game::Pong, largest).unwrap();
     env.reset();
     assert_eq!(env.step(3).unwrap_err().to_string(), "action 3 is not one of the agent's 3 actions");
@@ -146,10 +146,15 @@ fn sticky_actions_change_the_game_and_are_refused_out_of_range() {
             .collect::<Vec<_>>()
     };
     // Without sticky actions the seed does not matter: the console is deterministic. With them the
-    // game is another (which one is not fixed by the seed alone: ALE 0.6 draws them from more than
-    // random_seed, so evaluations under sticky actions differ from run to run).
+    // game is another, and the seed says which.
     assert_eq!(play(0.0, 1), play(0.0, 2));
     assert_ne!(play(0.25, 1), play(0.0, 1), "the repeated actions move the paddle otherwise");
+    assert_ne!(play(0.25, 1), play(0.25, 2), "another seed repeats other actions");
+    // ALE seeds its generator from the clock when random_seed is 0, i.e. anew every second: seed 0
+    // must not reach it as 0.
+    let first = play(0.25, 0);
+    std::thread::sleep(std::time::Duration::from_millis(1100));
+    assert_eq!(play(0.25, 0), first, "the same seed plays the same sticky game, a second later too");
     for bad in [1.0, -0.1, f32::NAN] {
         let message = AtariEnv::with_sticky_actions(Game::Pong, 1, bad).err().expect("refused").to_string();
         assert!(message.contains("sticky actions must be a probability"), "{message}");

@@ -161,8 +161,13 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     assert_eq!(lines.iter().map(|l| l["checkpoint_step"].as_u64().unwrap()).collect::<Vec<_>>(), [600, 1500]);
     assert_eq!(lines[1]["returns"], value["returns"], "the last checkpoint (latest) scores as it did alone");
     assert_eq!(lines[1]["lengths"], value["lengths"]);
-    let sticky = ok(train(&["eval", "--checkpoint", &checkpoints[1], "--episodes", "2", "--sticky-actions", "0.25", "--json"]));
-    assert_eq!(serde_json::from_str::<serde_json::Value>(&sticky).unwrap()["sticky_actions"], 0.25, "the evaluation says how it was made");
+    let sticky = || {
+        let line = ok(train(&["eval", "--checkpoint", &checkpoints[1], "--episodes", "2", "--sticky-actions", "0.25", "--json"]));
+        serde_json::from_str::<serde_json::Value>(&line).unwrap()
+    };
+    let (first, second) = (sticky(), sticky());
+    assert_eq!(first["sticky_actions"], 0.25, "the evaluation says how it was made");
+    assert_eq!((&first["returns"], &first["lengths"]), (&second["returns"], &second["lengths"]), "the same seed, the same sticky games");
     let bad = train(&["eval", "--checkpoint", &checkpoints[0], "/nonexistent/model.safetensors", "--json"]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(bad.stdout.is_empty(), "a bad checkpoint is named before any is played");
