@@ -32,8 +32,8 @@ pub struct EvalArgs {
     max_steps: u64,
     /// Probability that the emulator repeats the previous action on a frame instead of the
     /// agent's (0, the default, as the paper trains; 0.25 is Machado et al.'s protocol, under
-    /// which the games differ from one another, where at a small epsilon they are nearly one; ALE
-    /// 0.6 does not draw them from the seed alone, so such an evaluation differs from run to run)
+    /// which the games differ from one another, where at a small epsilon they are nearly one; the
+    /// repeats come from --seed, so the same seed plays the same games)
     #[arg(long, default_value_t = 0.0)]
     sticky_actions: f32,
     /// Print one JSON object
