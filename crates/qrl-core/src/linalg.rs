@@ -124,83 +124,62 @@ pub mod simd {
     /// The name of the vector unit the kernel runs on.
     pub const UNIT: &str = if cfg!(target_feature = "avx512f") { "avx512" } else { "avx2" };
 
-    /// One vector register of `LANES` floats, and the few operations the kernel needs.
+    /// One vector register of `LANES` floats, and the few operations the kernel needs, on one
+    /// width's intrinsics.
     #[derive(Clone, Copy)]
-    struct V(#[cfg(target_feature = "avx512f")] __m512, #[cfg(not(target_feature = "avx512f"))] __m256);
+    struct V(Register);
 
-    #[cfg(target_feature = "avx512f")]
-    impl V {
-        const LANES: usize = 16;
-        /// Register tiles, by output width: (vectors of columns, rows); up to 28 of the 32
-        /// registers accumulate, the rest hold a row of `b` and a broadcast of `a`.
-        fn tile_shape(n: usize) -> (usize, usize) {
-            if n.is_multiple_of(64) {
-                (4, 7)
-            } else if n.is_multiple_of(32) {
-                (2, 14)
-            } else {
-                (1, 14)
+    macro_rules! vector_ops {
+        ($register:ty, $lanes:literal, $zero:ident, $splat:ident, $load:ident, $store:ident, $fmadd:ident, $mul:ident) => {
+            type Register = $register;
+            impl V {
+                const LANES: usize = $lanes;
+                #[inline(always)]
+                unsafe fn zero() -> Self {
+                    Self($zero())
+                }
+                #[inline(always)]
+                unsafe fn splat(x: f32) -> Self {
+                    Self($splat(x))
+                }
+                #[inline(always)]
+                unsafe fn load(p: *const f32) -> Self {
+                    Self($load(p))
+                }
+                #[inline(always)]
+                unsafe fn store(self, p: *mut f32) {
+                    $store(p, self.0)
+                }
+                /// self * b + c, rounded once.
+                #[inline(always)]
+                unsafe fn mul_add(self, b: Self, c: Self) -> Self {
+                    Self($fmadd(self.0, b.0, c.0))
+                }
+                #[inline(always)]
+                unsafe fn mul(self, b: Self) -> Self {
+                    Self($mul(self.0, b.0))
+                }
             }
-        }
-        #[inline(always)]
-        unsafe fn zero() -> Self {
-            Self(_mm512_setzero_ps())
-        }
-        #[inline(always)]
-        unsafe fn splat(x: f32) -> Self {
-            Self(_mm512_set1_ps(x))
-        }
-        #[inline(always)]
-        unsafe fn load(p: *const f32) -> Self {
-            Self(_mm512_loadu_ps(p))
-        }
-        #[inline(always)]
-        unsafe fn store(self, p: *mut f32) {
-            _mm512_storeu_ps(p, self.0)
-        }
-        /// self * b + c, rounded once.
-        #[inline(always)]
-        unsafe fn mul_add(self, b: Self, c: Self) -> Self {
-            Self(_mm512_fmadd_ps(self.0, b.0, c.0))
-        }
-        #[inline(always)]
-        unsafe fn mul(self, b: Self) -> Self {
-            Self(_mm512_mul_ps(self.0, b.0))
-        }
+        };
     }
 
+    #[cfg(target_feature = "avx512f")]
+    vector_ops!(__m512, 16, _mm512_setzero_ps, _mm512_set1_ps, _mm512_loadu_ps, _mm512_storeu_ps, _mm512_fmadd_ps, _mm512_mul_ps);
     #[cfg(not(target_feature = "avx512f"))]
-    impl V {
-        const LANES: usize = 8;
-        /// Register tiles, by output width: (vectors of columns, rows); of the 16 registers, 12
-        /// accumulate, the rest hold a row of `b` and a broadcast of `a`.
-        fn tile_shape(_n: usize) -> (usize, usize) {
+    vector_ops!(__m256, 8, _mm256_setzero_ps, _mm256_set1_ps, _mm256_loadu_ps, _mm256_storeu_ps, _mm256_fmadd_ps, _mm256_mul_ps);
+
+    /// Register tiles, by output width: (vectors of columns, rows). AVX-512 has 32 registers, of
+    /// which up to 28 accumulate; AVX2 has 16, of which 12 do; the rest hold a row of `b` and a
+    /// broadcast of `a`.
+    fn tile_shape(n: usize) -> (usize, usize) {
+        if cfg!(not(target_feature = "avx512f")) {
             (2, 6)
-        }
-        #[inline(always)]
-        unsafe fn zero() -> Self {
-            Self(_mm256_setzero_ps())
-        }
-        #[inline(always)]
-        unsafe fn splat(x: f32) -> Self {
-            Self(_mm256_set1_ps(x))
-        }
-        #[inline(always)]
-        unsafe fn load(p: *const f32) -> Self {
-            Self(_mm256_loadu_ps(p))
-        }
-        #[inline(always)]
-        unsafe fn store(self, p: *mut f32) {
-            _mm256_storeu_ps(p, self.0)
-        }
-        /// self * b + c, rounded once.
-        #[inline(always)]
-        unsafe fn mul_add(self, b: Self, c: Self) -> Self {
-            Self(_mm256_fmadd_ps(self.0, b.0, c.0))
-        }
-        #[inline(always)]
-        unsafe fn mul(self, b: Self) -> Self {
-            Self(_mm256_mul_ps(self.0, b.0))
+        } else if n.is_multiple_of(64) {
+            (4, 7)
+        } else if n.is_multiple_of(32) {
+            (2, 14)
+        } else {
+            (1, 14)
         }
     }
 
@@ -225,7 +204,7 @@ pub mod simd {
         assert!(b.len() == k * n && c.len() == m * n);
         // Every element A reads lies in `a`: the largest offset is at (m-1, k-1) for nonnegative strides.
         assert!(rsa >= 0 && csa >= 0 && (m - 1) as isize * rsa + (k - 1) as isize * csa < a.len() as isize);
-        let (nv, mr) = V::tile_shape(n);
+        let (nv, mr) = tile_shape(n);
         let mut k0 = 0;
         while k0 < k {
             let kc = KC.min(k - k0);
