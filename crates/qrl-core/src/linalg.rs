@@ -368,6 +368,7 @@ mod tests {
     /// What the vector kernel computes for each output element, one scalar at a time: a fused
     /// multiply-add per inner index in blocks of 256, each block's sum scaled by alpha and added
     /// to beta (then 1) times what is there.
+    #[cfg(all(target_arch = "x86_64", any(target_feature = "avx512f", all(target_feature = "avx2", target_feature = "fma"))))]
     fn in_kernel_order(alpha: f32, a: &[f32], (m, k): (usize, usize), b: &[f32], n: usize, beta: f32, c: &mut [f32]) {
         for i in 0..m {
             for j in 0..n {
