@@ -4,7 +4,7 @@
 //! Every activation in the models is a row-major `[rows, cols]` slice; a transposed operand is the
 //! same slice read with swapped strides, so no product copies its (large) inputs.
 //!
-//! Natively on a processor with AVX-512 or AVX2 and FMA, the products whose output width is a
+//! Natively on a processor with AVX-512 or AVX2 and FMA (`cfg(vector_kernel)`, set by build.rs), the products whose output width is a
 //! multiple of 16 and whose inner dimension is long (every conv layer's forward product and weight
 //! gradient, and the widest dense products) run on the kernel in `simd`; the rest, and all of the
 //! browser's products, go to matrixmultiply. The kernel reads its left operand in place, with any
@@ -59,7 +59,7 @@ pub fn gemm(alpha: f32, a: Operand, b: Operand, beta: f32, c: &mut [f32]) {
     assert_eq!(c.len(), m * n, "gemm: output has the wrong size");
     // The kernel reads op(b) row by row, so a transposed right operand goes to matrixmultiply
     // (the conv layers hand their input gradients W^T already transposed).
-    #[cfg(all(target_arch = "x86_64", any(target_feature = "avx512f", all(target_feature = "avx2", target_feature = "fma"))))]
+    #[cfg(vector_kernel)]
     if !b.transposed && simd::takes(m, k, n) {
         let (rsa, csa) = a.strides();
         simd::gemm(simd::Product { m, n, k, alpha, a: a.data, rsa, csa, b: b.data, beta, c });
@@ -70,7 +70,7 @@ pub fn gemm(alpha: f32, a: Operand, b: Operand, beta: f32, c: &mut [f32]) {
 
 /// The kernel [`gemm`] runs a product of these dimensions on: "avx512", "avx2" or "matrixmultiply".
 pub fn kernel_for(m: usize, k: usize, n: usize, b_transposed: bool) -> &'static str {
-    #[cfg(all(target_arch = "x86_64", any(target_feature = "avx512f", all(target_feature = "avx2", target_feature = "fma"))))]
+    #[cfg(vector_kernel)]
     if !b_transposed && simd::takes(m, k, n) {
         return simd::UNIT;
     }
@@ -108,7 +108,7 @@ pub fn transpose(a: &[f32], rows: usize, cols: usize) -> Vec<f32> {
 ///
 /// Every output element is summed in the same order on both (a fused multiply-add per inner
 /// index, block by block), so the two give the same bits: a run repeats itself on either.
-#[cfg(all(target_arch = "x86_64", any(target_feature = "avx512f", all(target_feature = "avx2", target_feature = "fma"))))]
+#[cfg(vector_kernel)]
 pub mod simd {
     use std::arch::x86_64::*;
 
@@ -338,7 +338,7 @@ mod tests {
             (300, 257, 64),
             (1030, 600, 96),
         ];
-        #[cfg(all(target_arch = "x86_64", any(target_feature = "avx512f", all(target_feature = "avx2", target_feature = "fma"))))]
+        #[cfg(vector_kernel)]
         assert!(shapes[4..].iter().all(|&(m, k, n)| simd::takes(m, k, n)));
         for (m, k, n) in shapes {
             let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
@@ -368,7 +368,7 @@ mod tests {
     /// What the vector kernel computes for each output element, one scalar at a time: a fused
     /// multiply-add per inner index in blocks of 256, each block's sum scaled by alpha and added
     /// to beta (then 1) times what is there.
-    #[cfg(all(target_arch = "x86_64", any(target_feature = "avx512f", all(target_feature = "avx2", target_feature = "fma"))))]
+    #[cfg(vector_kernel)]
     fn in_kernel_order(alpha: f32, a: &[f32], (m, k): (usize, usize), b: &[f32], n: usize, beta: f32, c: &mut [f32]) {
         for i in 0..m {
             for j in 0..n {
@@ -386,7 +386,7 @@ mod tests {
     }
 
     #[test]
-    #[cfg(all(target_arch = "x86_64", any(target_feature = "avx512f", all(target_feature = "avx2", target_feature = "fma"))))]
+    #[cfg(vector_kernel)]
     fn the_vector_kernel_gives_the_same_bits_as_its_order_written_out() {
         let mut rng = crate::rng::Rng::seed(2);
         // The conv products of the paper's stack, one piece each (see Conv2d::products), and tiles cut short.
