@@ -9,7 +9,8 @@
 //! - reset gives the reset screen alone; an episode ends only at game over;
 //! - three actions, NOOP, RIGHT, LEFT (ALE 0, 3, 4);
 //! - Breakout fires automatically after reset and after each lost life that does not end the game:
-//!   one extra 4-frame FIRE step whose frame and reward the agent never sees.
+//!   one extra 4-frame FIRE step whose frame and reward the agent never sees (under sticky actions,
+//!   repeated until the ball is in play, as the agent has no FIRE of its own).
 //!
 //! Rewards are the raw game score; the reward scale is applied by the learner.
 
@@ -23,6 +24,12 @@ use std::fmt;
 pub const ACTIONS: [i32; 3] = [0, 3, 4];
 pub const ACTION_NAMES: [&str; 3] = ["NOOP", "RIGHT", "LEFT"];
 const FIRE: i32 = 1;
+/// Breakout's RAM byte of the ball's height, 0 while no ball is in play (between a lost life and
+/// the serve); the first FIRE frame serves it.
+const BREAKOUT_BALL_Y: usize = 101;
+/// FIRE steps tried at most for one serve: under sticky actions 0.25 one fails with probability
+/// 0.25^4, so sixteen all fail with 0.25^64.
+const MAX_SERVE_STEPS: usize = 16;
 pub const FRAME_SKIP: usize = 4;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -229,7 +236,7 @@ impl AtariEnv {
         self.agent_screen = self.recorded_count().saturating_sub(1);
         self.lives = self.lives_now();
         if self.game.auto_fire() {
-            self.repeat(FIRE);
+            self.serve();
         }
         &self.frame
     }
@@ -248,6 +255,28 @@ impl AtariEnv {
         (reward as f32, self.game_over())
     }
 
+    /// Breakout's automatic FIRE: a FIRE step, again while no ball is in play. Without sticky
+    /// actions the first always serves; with them each of its four frames may repeat the agent's
+    /// last action instead, and an agent that has no FIRE would then wait for a serve forever.
+    fn serve(&mut self) {
+        for _ in 0..MAX_SERVE_STEPS {
+            let (_, done) = self.repeat(FIRE);
+            if done || self.ram()[BREAKOUT_BALL_Y] != 0 {
+                break;
+            }
+        }
+    }
+
+    fn ram(&self) -> [u8; 128] {
+        let mut ram = [0; 128];
+        // SAFETY: a valid ALE pointer; the Atari 2600 has 128 bytes of RAM, what getRAM writes.
+        unsafe {
+            debug_assert_eq!(ale_sys::getRAMSize(self.ale), 128);
+            ale_sys::getRAM(self.ale, ram.as_mut_ptr());
+        }
+        ram
+    }
+
     /// One agent step with action index `action` (0 NOOP, 1 RIGHT, 2 LEFT).
     pub fn step(&mut self, action: usize) -> Result<Step, EnvError> {
         let ale_action = *ACTIONS.get(action).ok_or(EnvError::Action(action))?;
@@ -256,7 +285,7 @@ impl AtariEnv {
         self.agent_screen = self.recorded_count().saturating_sub(1);
         let lives = self.lives_now();
         if self.game.auto_fire() && !done && lives < self.lives {
-            self.repeat(FIRE);
+            self.serve();
         }
         self.lives = lives;
         Ok(Step { reward, done })

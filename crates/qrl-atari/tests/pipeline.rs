@@ -56,6 +56,27 @@ fn breakout_fires_by_itself_and_ends_at_game_over() {
 }
 
 #[test]
+fn breakout_serves_under_sticky_actions_too() {
+    // Under sticky actions all four frames of the automatic FIRE can repeat the agent's last
+    // action instead; the agent has no FIRE of its own, so unless the wrapper fires again the game
+    // waits for a serve forever. With one FIRE step, seed 3 of this random play waited so.
+    for seed in 0..=3u64 {
+        let mut env = AtariEnv::with_sticky_actions(Game::Breakout, seed, 0.25).unwrap();
+        env.reset();
+        let mut state = seed * 7 + 1; // xorshift64: a fixed random policy
+        let steps = (1..=5_000)
+            .find(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                env.step((state % 3) as usize).unwrap().done
+            })
+            .unwrap_or_else(|| panic!("seed {seed}: a random agent's game did not end in 5,000 steps: no ball was served"));
+        assert!(steps > 50, "seed {seed}: five balls take a while to drop: {steps} steps");
+    }
+}
+
+#[test]
 fn a_saved_state_continues_the_episode_exactly() {
     let mut env = AtariEnv::new(Game::Breakout, 3).unwrap();
     env.reset();
