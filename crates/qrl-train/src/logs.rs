@@ -72,26 +72,33 @@ fn migrate(path: &Path, header: &[&str]) -> Result<()> {
     crate::persist::write_atomic(path, out.as_bytes())
 }
 
-/// The values of the column `name`, one per row (none when the table is not there; an empty cell is NaN).
-pub fn read_column(path: &Path, name: &str) -> Result<Vec<f64>> {
+/// The values of the columns `names`, one per row each, in one pass over the table (none when the
+/// table is not there; an empty cell is NaN).
+pub fn read_columns<const N: usize>(path: &Path, names: [&str; N]) -> Result<[Vec<f64>; N]> {
+    let mut values = std::array::from_fn(|_| Vec::new());
     if !path.exists() {
-        return Ok(Vec::new());
+        return Ok(values);
     }
     let reader = BufReader::new(File::open(path).with_context(|| format!("reading {}", path.display()))?);
     let mut lines = reader.lines();
     let header = lines.next().transpose()?.unwrap_or_default();
-    let column = header.split(',').position(|c| c == name).with_context(|| format!("{} has no column {name}", path.display()))?;
-    lines
-        .enumerate()
-        .map(|(i, line)| {
-            let line = line?;
-            let cell = line.split(',').nth(column).unwrap_or("");
-            if cell.is_empty() {
-                return Ok(f64::NAN);
-            }
-            cell.parse().with_context(|| format!("{} line {}: {name} is {cell:?}, not a number", path.display(), i + 2))
-        })
-        .collect()
+    let mut columns = [0; N];
+    for (column, name) in columns.iter_mut().zip(names) {
+        *column = header.split(',').position(|c| c == name).with_context(|| format!("{} has no column {name}", path.display()))?;
+    }
+    for (i, line) in lines.enumerate() {
+        let line = line?;
+        let cells: Vec<&str> = line.split(',').collect();
+        for ((values, &column), name) in values.iter_mut().zip(&columns).zip(names) {
+            let cell = cells.get(column).copied().unwrap_or("");
+            values.push(if cell.is_empty() {
+                f64::NAN
+            } else {
+                cell.parse().with_context(|| format!("{} line {}: {name} is {cell:?}, not a number", path.display(), i + 2))?
+            });
+        }
+    }
+    Ok(values)
 }
 
 /// Keeps the header and the rows whose `step_column` is at most `step`; returns how many rows remain.
@@ -277,5 +284,23 @@ mod tests {
         }
         assert_eq!(truncate_after(&path, 1, 300).unwrap(), 2);
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "episode,env_step\n1,100\n2,250\n");
+    }
+
+    #[test]
+    fn columns_are_read_by_name_with_empty_cells_as_nan_and_a_bad_cell_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.csv");
+        std::fs::write(&path, "episode,return,wall_time\n1,-21,3.5\n2,,4\n").unwrap();
+        let [wall_time, returns] = read_columns(&path, ["wall_time", "return"]).unwrap();
+        assert_eq!(wall_time, [3.5, 4.0]);
+        assert_eq!(returns[0], -21.0);
+        assert!(returns[1].is_nan());
+        let [none] = read_columns(&dir.path().join("absent.csv"), ["return"]).unwrap();
+        assert!(none.is_empty());
+        let err = read_columns(&path, ["return", "loss"]).unwrap_err().to_string();
+        assert!(err.contains("has no column loss"), "{err}");
+        std::fs::write(&path, "episode,return\n1,x\n").unwrap();
+        let err = read_columns(&path, ["return"]).unwrap_err().to_string();
+        assert!(err.contains("line 2: return is \"x\", not a number"), "{err}");
     }
 }

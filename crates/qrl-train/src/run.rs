@@ -9,7 +9,7 @@
 //! all a resumed run needs to go on exactly as if it had never stopped.
 
 use crate::config::TrainConfig;
-use crate::logs::{read_column, truncate_after, Events, Table};
+use crate::logs::{read_columns, truncate_after, Events, Table};
 use crate::persist::{self, MODEL_FILE, REPLAY_FILE, STATE_FILE};
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -608,9 +608,8 @@ impl Run {
         self.stack.reset(&first);
         self.replay.start_episode(&first);
         truncate_tables(&self.dir, step)?;
-        let returns = read_column(&self.dir.join("episodes.csv"), "return")?;
-        let updates = read_column(&self.dir.join("train.csv"), "updates")?;
-        let wall_time = read_column(&self.dir.join("episodes.csv"), "wall_time")?;
+        let [returns, wall_time] = read_columns(&self.dir.join("episodes.csv"), ["return", "wall_time"])?;
+        let [updates] = read_columns(&self.dir.join("train.csv"), ["updates"])?;
         self.counters = Counters {
             step,
             updates: updates.last().map_or(0, |&u| u as u64),
