@@ -6,6 +6,7 @@ pub mod bench;
 pub mod circuit_cmd;
 pub mod config;
 pub mod eval;
+pub mod interrupt;
 pub mod logs;
 pub mod persist;
 pub mod plot;

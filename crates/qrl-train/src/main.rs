@@ -4,7 +4,7 @@
 //!
 //! Every failure ends with one line on stderr that names the problem, and exit code 2.
 
-use qrl_train::{bench, circuit_cmd, config, eval, persist, plot, record, run};
+use qrl_train::{bench, circuit_cmd, config, eval, interrupt, persist, plot, record, run};
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -231,7 +231,9 @@ impl Overrides {
     }
 }
 
-fn train(args: TrainArgs) -> Result<()> {
+/// Trains one run; a run stopped by a signal (after its checkpoint) exits as the shell expects of
+/// a program that signal ended.
+fn train(args: TrainArgs) -> Result<ExitCode> {
     let flags = args.overrides.layer(args.steps, args.seed);
     let (config, dir, resume) = if let Some(dir) = &args.resume {
         let mut config = config::TrainConfig::read_run(dir)?;
@@ -265,7 +267,7 @@ fn train(args: TrainArgs) -> Result<()> {
             print!("{}", config.to_toml());
             println!("# run folder: {}\n# parameters: {parameters}", dir.display());
         }
-        return Ok(());
+        return Ok(ExitCode::SUCCESS);
     }
     let mut run = run::Run::open(config.clone(), &dir, resume)?;
     let start = run.step();
@@ -274,9 +276,32 @@ fn train(args: TrainArgs) -> Result<()> {
     } else {
         eprintln!("training {} {} (seed {}) into {}", config.game, config.preset, config.seed, dir.display());
     }
-    run.train(!args.quiet)?;
-    eprintln!("done: {} steps; checkpoints in {}", run.step(), persist::checkpoints_dir(&dir).display());
-    Ok(())
+    interrupt::install();
+    match run.train(!args.quiet)? {
+        run::Ending::Finished => {
+            eprintln!("done: {} steps; checkpoints in {}", run.step(), persist::checkpoints_dir(&dir).display());
+            Ok(ExitCode::SUCCESS)
+        }
+        run::Ending::Interrupted { signal } => {
+            eprintln!(
+                "interrupted at step {} of {}: checkpoint written; continue with: train --resume {}",
+                run.step(),
+                config.total_steps,
+                dir.display()
+            );
+            Ok(ExitCode::from(128 + signal as u8))
+        }
+    }
+}
+
+fn run_command(command: Command) -> Result<()> {
+    match command {
+        Command::Eval(args) => eval::run(args),
+        Command::Record(args) => record::run(args),
+        Command::Plot(args) => plot::run(args),
+        Command::Circuit(args) => circuit_cmd::run(args),
+        Command::Bench(args) => bench::run(args),
+    }
 }
 
 fn main() -> ExitCode {
@@ -289,15 +314,11 @@ fn main() -> ExitCode {
     }
     let cli = Cli::parse();
     let result = match cli.command {
-        Some(Command::Eval(args)) => eval::run(args),
-        Some(Command::Record(args)) => record::run(args),
-        Some(Command::Plot(args)) => plot::run(args),
-        Some(Command::Circuit(args)) => circuit_cmd::run(args),
-        Some(Command::Bench(args)) => bench::run(args),
+        Some(command) => run_command(command).map(|()| ExitCode::SUCCESS),
         None => train(cli.train),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(err) => {
             eprintln!("error: {err:#}");
             ExitCode::from(2)

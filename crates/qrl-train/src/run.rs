@@ -5,8 +5,9 @@
 //! network every `target_update` steps. Every episode is a row of `episodes.csv`, every
 //! `log_every` steps a row of `train.csv`, both also as TensorBoard scalars; every
 //! `latent_every` steps the latent features of the current observation, a row of `latent.csv`
-//! (the paper's appendix H); every `checkpoint_every` steps (and at the end) a checkpoint holds
-//! all a resumed run needs to go on exactly as if it had never stopped.
+//! (the paper's appendix H); every `checkpoint_every` steps, at the end, and at the step where
+//! Ctrl-C stops it, a checkpoint holds all a resumed run needs to go on exactly as if it had
+//! never stopped.
 
 use crate::config::TrainConfig;
 use crate::logs::{read_columns, truncate_after, Events, Table};
@@ -76,10 +77,15 @@ struct StateMeta {
     env_fresh: bool,
     emulator_crc32: u32,
     replay_saved: bool,
+    /// The part of a train.csv row gathered before the checkpoint, when it is not at a row's step
+    /// (absent from checkpoints written before a run could stop between rows).
+    #[serde(default)]
+    interval: Interval,
 }
 
 /// Statistics of the updates since the last row of train.csv.
-#[derive(Default)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 struct Interval {
     updates: u64,
     loss: f64,
@@ -91,8 +97,20 @@ struct Interval {
     active_features: f64,
     /// Updates whose batch had not one conv feature above zero.
     dead_updates: u64,
+    /// When this session began timing the interval, and at which step: for steps_per_s.
+    #[serde(skip)]
     started: Option<Instant>,
+    #[serde(skip)]
     start_step: u64,
+}
+
+/// How [`Run::train`] ended; either way with a checkpoint of the step it ended at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ending {
+    /// At `total_steps`.
+    Finished,
+    /// Before `total_steps`, asked to stop by this signal (see [`crate::interrupt`]).
+    Interrupted { signal: i32 },
 }
 
 pub struct Run {
@@ -105,6 +123,7 @@ pub struct Run {
     explore: Rng,
     sample: Rng,
     counters: Counters,
+    interval: Interval,
     batch: Batch,
     observation: Vec<u8>,
     /// Opened once the tables have been cut back to the step the run continues from.
@@ -191,6 +210,7 @@ impl Run {
             explore: Rng::stream(seed, "exploration"),
             sample: Rng::stream(seed, "replay"),
             counters: Counters::default(),
+            interval: Interval::default(),
             batch: Batch::default(),
             observation: vec![0; OBS_LEN],
             logs: None,
@@ -258,8 +278,9 @@ impl Run {
         Ok(greedy(q))
     }
 
-    /// Trains until `total_steps`, showing progress when `progress`.
-    pub fn train(&mut self, progress: bool) -> Result<()> {
+    /// Trains until `total_steps`, or until [`crate::interrupt`] says a signal asked it to stop,
+    /// showing progress when `progress`.
+    pub fn train(&mut self, progress: bool) -> Result<Ending> {
         let config = self.config.clone();
         let schedule = config.epsilon();
         let bar = if progress { ProgressBar::new(config.total_steps) } else { ProgressBar::hidden() };
@@ -273,7 +294,7 @@ impl Run {
         );
         bar.set_position(self.counters.step);
         bar.reset_eta();
-        let mut interval = Interval { started: Some(Instant::now()), start_step: self.counters.step, ..Default::default() };
+        (self.interval.started, self.interval.start_step) = (Some(Instant::now()), self.counters.step);
 
         while self.counters.step < config.total_steps {
             let epsilon = schedule.at(self.counters.step);
@@ -296,6 +317,7 @@ impl Run {
                     .update(&self.batch)
                     .map_err(|e| anyhow!("training stopped at env step {step}: {e}; the last checkpoint is kept"))?;
                 self.counters.updates += 1;
+                let interval = &mut self.interval;
                 interval.updates += 1;
                 interval.loss += stats.loss;
                 interval.max_q += stats.mean_max_q;
@@ -316,16 +338,18 @@ impl Run {
                 self.learner.sync_target();
             }
             if step.is_multiple_of(config.log_every) {
+                let interval = &self.interval;
                 if !self.warned_dead && interval.updates > 0 && interval.dead_updates == interval.updates {
                     self.warned_dead = true;
                     bar.suspend(|| eprintln!("{}", dead_stack_warning(step, interval.updates)));
                 }
-                self.log_interval(&mut interval, epsilon)?;
+                self.log_interval(epsilon)?;
             }
             if step.is_multiple_of(config.latent_every) {
                 self.log_latent(step)?;
             }
-            if step.is_multiple_of(config.checkpoint_every) || step == config.total_steps {
+            let checkpoint_due = step.is_multiple_of(config.checkpoint_every) || step == config.total_steps;
+            if checkpoint_due {
                 bar.set_message(format!("{}  saving checkpoint", self.status(epsilon)));
                 self.checkpoint()?;
             }
@@ -333,9 +357,18 @@ impl Run {
                 bar.set_position(step);
                 bar.set_message(self.status(epsilon));
             }
+            if let Some(signal) = crate::interrupt::requested() {
+                if !checkpoint_due {
+                    bar.set_position(step);
+                    bar.set_message("stopping: saving a checkpoint of this step (interrupt again to quit without it)");
+                    self.checkpoint()?;
+                }
+                bar.abandon();
+                return Ok(Ending::Interrupted { signal });
+            }
         }
         bar.finish();
-        Ok(())
+        Ok(Ending::Finished)
     }
 
     fn status(&self, epsilon: f64) -> String {
@@ -393,8 +426,10 @@ impl Run {
         self.logs().latent.as_mut().expect("checked above").row(&row)
     }
 
-    fn log_interval(&mut self, interval: &mut Interval, epsilon: f64) -> Result<()> {
+    fn log_interval(&mut self, epsilon: f64) -> Result<()> {
         let step = self.counters.step;
+        let interval =
+            std::mem::replace(&mut self.interval, Interval { started: Some(Instant::now()), start_step: step, ..Default::default() });
         let seconds = interval.started.map(|t| t.elapsed().as_secs_f64()).unwrap_or(0.0);
         let steps_per_s = (step - interval.start_step) as f64 / seconds.max(1e-9);
         let per_update = |v: f64| if interval.updates == 0 { f64::NAN } else { v / interval.updates as f64 };
@@ -433,9 +468,7 @@ impl Run {
                 scalars.push((tag, v));
             }
         }
-        self.logs().events.scalars(step, &scalars)?;
-        *interval = Interval { started: Some(Instant::now()), start_step: step, ..Default::default() };
-        Ok(())
+        self.logs().events.scalars(step, &scalars)
     }
 
     fn info(&self) -> CheckpointInfo {
@@ -476,6 +509,7 @@ impl Run {
             env_fresh: env.fresh,
             emulator_crc32: crc32fast::hash(&env.emulator),
             replay_saved: self.config.save_replay,
+            interval: self.interval.clone(),
         };
         let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
         for (i, p) in self.learner.online.params().iter().enumerate() {
@@ -584,6 +618,7 @@ impl Run {
         self.explore = meta.explore;
         self.sample = meta.sample;
         self.counters = meta.counters;
+        self.interval = meta.interval;
         let step = self.counters.step;
         let [episodes, ..] = truncate_tables(&self.dir, step)?;
         if episodes as u64 != self.counters.episodes {

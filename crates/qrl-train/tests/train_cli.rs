@@ -393,6 +393,52 @@ fn killing_the_trainer_at_random_moments_loses_and_corrupts_nothing() {
     }
 }
 
+#[cfg(unix)]
+#[test]
+fn ctrl_c_stops_the_run_with_a_checkpoint_of_its_step_and_it_resumes_exactly() {
+    use std::io::Read;
+    let root = tempfile::tempdir().unwrap();
+    let (whole, stopped) = (root.path().join("whole"), root.path().join("stopped"));
+    small_run(&whole, "12", "3000");
+    let args = [SMALL, &["--seed", "12", "--steps", "3000", "--out", stopped.to_str().unwrap()]].concat();
+    let mut child = Background(
+        Command::new(env!("CARGO_BIN_EXE_train")).args(&args).stderr(std::process::Stdio::piped()).spawn().expect("train starts"),
+    );
+    // Its second row of latent.csv is written at step 500: past the warm-up of 300, and amid the
+    // updates of train.csv's row at 600 (log_every 200), which the stop must not change.
+    let rows = || std::fs::read_to_string(stopped.join("latent.csv")).map_or(0, |t| t.lines().count().saturating_sub(1));
+    while rows() < 2 && child.running() {
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    // SAFETY: kill() on the pid of a child this test has not yet waited for.
+    unsafe { libc::kill(child.0.id() as libc::pid_t, libc::SIGINT) };
+    let status = child.0.wait().unwrap();
+    let mut stderr = String::new();
+    child.0.stderr.take().unwrap().read_to_string(&mut stderr).unwrap();
+    assert_eq!(status.code(), Some(130), "a run stopped by Ctrl-C exits as the shell expects: {stderr}");
+    let step: u64 = stderr
+        .split("interrupted at step ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("the run says where it stopped: {stderr}"));
+    assert!(stderr.contains(&format!("continue with: train --resume {}", stopped.display())), "{stderr}");
+    assert!((500..3000).contains(&step), "stopped past step 500 and before its end, at {step}");
+    let latest = std::fs::read_link(stopped.join("checkpoints/latest")).unwrap();
+    assert!(latest.ends_with(format!("step-{step:08}")), "the latest checkpoint is the step it stopped at: {latest:?}");
+    assert!(episodes(&stopped).iter().all(|row| row[1].parse::<u64>().unwrap() <= step));
+
+    let out = train(&["--resume", stopped.to_str().unwrap(), "--quiet"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains(&format!("resuming {} at step {step}", stopped.display())));
+    ok(out);
+    assert_eq!(episodes(&stopped), episodes(&whole), "nothing lost, nothing repeated (stopped at {step})");
+    // Also the row of train.csv whose updates straddle the stop (log_every 200).
+    assert_eq!(train_rows(&stopped), train_rows(&whole), "stopped at {step}");
+    assert_eq!(latent_rows(&stopped), latent_rows(&whole));
+    let model = |d: &Path| std::fs::read(d.join("checkpoints/latest/model.safetensors")).unwrap();
+    assert!(model(&stopped) == model(&whole), "the same weights at the end (stopped at {step})");
+}
+
 #[test]
 fn a_second_trainer_on_a_folder_that_is_training_is_refused() {
     let root = tempfile::tempdir().unwrap();
