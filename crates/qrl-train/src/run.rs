@@ -357,7 +357,8 @@ impl Run {
                 bar.set_position(step);
                 bar.set_message(self.status(epsilon));
             }
-            if let Some(signal) = crate::interrupt::requested() {
+            // A signal in the last step finds the run done, and it ends as a finished one.
+            if let Some(signal) = crate::interrupt::requested().filter(|_| step < config.total_steps) {
                 if !checkpoint_due {
                     bar.set_position(step);
                     bar.set_message("stopping: saving a checkpoint of this step (interrupt again to quit without it)");
