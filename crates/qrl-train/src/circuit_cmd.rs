@@ -27,8 +27,10 @@ enum CircuitCommand {
     },
     /// Print a text diagram of the circuit, like the paper's figure
     Draw {
+        /// Qubits n
         #[arg(long, default_value_t = 4)]
         qubits: usize,
+        /// Layers L
         #[arg(long, default_value_t = 4)]
         layers: usize,
     },

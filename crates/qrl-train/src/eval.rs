@@ -17,6 +17,7 @@ pub struct EvalArgs {
     /// `runs/x/checkpoints/step-*`, are each evaluated on the same games, one line each)
     #[arg(long, required = true, num_args = 1..)]
     checkpoint: Vec<PathBuf>,
+    /// Episodes to play with each checkpoint (the paper's figure averages the last 10)
     #[arg(long, default_value_t = 10)]
     episodes: usize,
     /// Probability of a random action. The default is the paper's final training policy, under

@@ -57,6 +57,8 @@ struct TrainArgs {
     /// A row of the paper's table: q-baseline, q-1a..q-1f, q-2a..q-2c, c-baseline, c-1a, c-1b, c-2, or mnih
     #[arg(long, default_value = "q-baseline")]
     preset: String,
+    /// Seed of the network's initialisation, the exploration, the replay sampling and the
+    /// emulator (default 1): the same seed and config give the same run, to the bit
     #[arg(long)]
     seed: Option<u64>,
     /// The run folder (config, CSV logs, TensorBoard events, checkpoints)
@@ -74,7 +76,8 @@ struct TrainArgs {
     /// With --dry-run: print one JSON object
     #[arg(long)]
     json: bool,
-    /// Total environment steps of the run
+    /// Total environment steps of the run (default 1,000,000 for Pong, 2,500,000 for Breakout);
+    /// with --resume, trains an ended run on to this step
     #[arg(long)]
     steps: Option<u64>,
     /// Hide the progress bar
@@ -84,73 +87,105 @@ struct TrainArgs {
     overrides: Overrides,
 }
 
-/// Every hyperparameter, as a flag (see `config.rs` for meanings and defaults).
+/// Every hyperparameter, as a flag (`config.rs` has them all in one place). The defaults named
+/// are SPEC.md's, the `q-baseline` preset's; another preset changes some of them, and
+/// `--dry-run` prints what a run gets.
 #[derive(Args)]
 struct Overrides {
-    /// hybrid, classical or mnih
+    /// hybrid (default: conv stack, n*L latent features, the circuit, <Z> to Q-values), classical
+    /// (the same n*L bottleneck, then a 512-unit ReLU layer in the circuit's place) or mnih
+    /// (Mnih et al.'s DQN: the conv stack and a 512-unit ReLU layer)
     #[arg(long)]
     model: Option<String>,
+    /// Qubits n of the circuit (default 4)
     #[arg(long)]
     qubits: Option<usize>,
+    /// Layers L of the circuit (default 4); the circuit reads n*L latent features
     #[arg(long)]
     layers: Option<usize>,
-    /// linear or tanh-pi
+    /// linear (default, the paper's) or tanh-pi (the latent features bounded to (-pi, pi), the
+    /// paper's ablation): the circuit's encoding angles
     #[arg(long)]
     latent_activation: Option<String>,
-    /// adjoint or parameter-shift
+    /// adjoint (default: exact, one backward pass) or parameter-shift (exact, two circuits per angle)
     #[arg(long)]
     circuit_gradient: Option<String>,
+    /// Minibatch size (default 64, the authors' code)
     #[arg(long)]
     batch_size: Option<usize>,
+    /// Discount factor (default 0.99)
     #[arg(long)]
     gamma: Option<f64>,
+    /// Rewards are multiplied by this in the TD target (default 1; the paper also tries 10 and 100)
     #[arg(long)]
     reward_scale: Option<f64>,
+    /// Replay memory size in transitions (default 100,000)
     #[arg(long)]
     replay_capacity: Option<usize>,
+    /// Steps of random play that fill the replay memory before learning starts (default 20,000)
     #[arg(long)]
     warmup_steps: Option<u64>,
+    /// Learn from one minibatch every this many environment steps (default 4)
     #[arg(long)]
     train_every: Option<u64>,
+    /// Copy the online network into the target network every this many environment steps (default 8,000)
     #[arg(long)]
     target_update: Option<u64>,
+    /// Exploration epsilon at the end of the warm-up (default 1)
     #[arg(long)]
     epsilon_start: Option<f64>,
+    /// Exploration epsilon after the decay (default 0.01)
     #[arg(long)]
     epsilon_end: Option<f64>,
+    /// Environment steps over which epsilon falls linearly after the warm-up (default 250,000)
     #[arg(long)]
     epsilon_decay: Option<u64>,
-    /// Learning rate of every group (the per-group flags override it)
+    /// Adam's learning rate of every group (default 0.00025; the per-group flags override it)
     #[arg(long)]
     lr: Option<f64>,
+    /// Learning rate of the first conv layer
     #[arg(long)]
     lr_conv1: Option<f64>,
+    /// Learning rate of the second conv layer
     #[arg(long)]
     lr_conv2: Option<f64>,
+    /// Learning rate of the third conv layer
     #[arg(long)]
     lr_conv3: Option<f64>,
+    /// Learning rate of the linear pre-processing layer (conv features to the n*L latent features)
     #[arg(long)]
     lr_pre: Option<f64>,
+    /// Learning rate of the circuit's angles theta
     #[arg(long)]
     lr_pqc: Option<f64>,
+    /// Learning rate of the 512-unit hidden layer (classical, mnih)
     #[arg(long)]
     lr_hidden: Option<f64>,
-    /// The final layer's learning rate: the one the paper varies
+    /// Learning rate of the final layer, to the Q-values: the one the paper varies
     #[arg(long)]
     lr_post: Option<f64>,
+    /// Adam's beta1 (default 0.9)
     #[arg(long)]
     adam_beta1: Option<f64>,
+    /// Adam's beta2 (default 0.999)
     #[arg(long)]
     adam_beta2: Option<f64>,
+    /// Adam's epsilon (default 1e-7, TensorFlow's)
     #[arg(long)]
     adam_epsilon: Option<f64>,
+    /// Write a row of train.csv every this many environment steps (default 1,000)
     #[arg(long)]
     log_every: Option<u64>,
+    /// Write the latent features of the current observation to latent.csv every this many
+    /// environment steps (default 10,000, as the paper's appendix H samples them)
     #[arg(long)]
     latent_every: Option<u64>,
+    /// Write a checkpoint every this many environment steps (default 50,000; also at the end and
+    /// at Ctrl-C)
     #[arg(long)]
     checkpoint_every: Option<u64>,
-    /// Keep the replay memory with checkpoints (true or false)
+    /// Keep the replay memory with the newest checkpoint, so that a resumed run continues exactly
+    /// (true or false; default true)
     #[arg(long)]
     save_replay: Option<bool>,
 }
@@ -323,5 +358,31 @@ fn main() -> ExitCode {
             eprintln!("error: {err:#}");
             ExitCode::from(2)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// `--help` is where a user meets the hyperparameters: every flag of every command says what
+    /// it is.
+    #[test]
+    fn every_option_of_every_command_has_a_help_line() {
+        fn undocumented(command: &clap::Command, path: String, missing: &mut Vec<String>) {
+            for arg in command.get_arguments() {
+                let builtin = matches!(arg.get_id().as_str(), "help" | "version");
+                if !builtin && arg.get_help().is_none_or(|help| help.to_string().trim().is_empty()) {
+                    missing.push(format!("{path} --{}", arg.get_long().unwrap_or(arg.get_id().as_str())));
+                }
+            }
+            for sub in command.get_subcommands().filter(|sub| sub.get_name() != "help") {
+                undocumented(sub, format!("{path} {}", sub.get_name()), missing);
+            }
+        }
+        let mut missing = Vec::new();
+        undocumented(&Cli::command(), "train".into(), &mut missing);
+        assert!(missing.is_empty(), "options without help: {missing:?}");
     }
 }

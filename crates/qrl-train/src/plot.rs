@@ -35,8 +35,8 @@ pub struct PlotArgs {
     #[arg(long, default_value_t = 1.0, value_parser = positive_scale)]
     reference_step_scale: f64,
     /// Draw the distributions of the latent features the runs sampled during training
-    /// (latent.csv: the paper's appendix H), one panel per run, instead of the returns
-    /// With --reference, published boxes (as results/paper/latent-hybrid.csv) in a panel of their own
+    /// (latent.csv: the paper's appendix H), one panel per run, instead of the returns. With
+    /// --reference, published boxes (as results/paper/latent-hybrid.csv) in a panel of their own
     #[arg(long, conflicts_with_all = ["window", "reference_step_scale"])]
     latent: bool,
 }

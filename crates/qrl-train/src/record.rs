@@ -17,6 +17,7 @@ pub struct RecordArgs {
     /// A checkpoint: a model.safetensors file, or a checkpoint folder holding one
     #[arg(long)]
     checkpoint: PathBuf,
+    /// Episodes to record, one after another in one file
     #[arg(long, default_value_t = 1)]
     episodes: usize,
     /// The recording file to write (gzip-compressed, see qrl-core's recording module)
@@ -25,11 +26,13 @@ pub struct RecordArgs {
     /// Probability of a random action (the default: the paper's final training policy; 0: greedy)
     #[arg(long, default_value_t = crate::eval::POLICY_EPSILON)]
     epsilon: f64,
+    /// Seeds the emulator and the random actions
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Stop after this many agent steps in all (keeps a recording small)
     #[arg(long, default_value_t = 27_000)]
     max_steps: usize,
+    /// Hide the progress bar
     #[arg(long)]
     quiet: bool,
 }
