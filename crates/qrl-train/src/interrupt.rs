@@ -9,18 +9,24 @@ use std::sync::atomic::{AtomicI32, Ordering};
 static REQUESTED: AtomicI32 = AtomicI32::new(0);
 
 #[cfg(unix)]
+const SIGNALS: [libc::c_int; 2] = [libc::SIGINT, libc::SIGTERM];
+
+#[cfg(unix)]
 extern "C" fn on_signal(signal: libc::c_int) {
     REQUESTED.store(signal, Ordering::SeqCst);
-    // SAFETY: signal() is async-signal-safe; the next such signal takes its default action.
-    unsafe {
-        libc::signal(signal, libc::SIG_DFL);
+    // The next of either signal takes its default action.
+    for signal in SIGNALS {
+        // SAFETY: signal() is async-signal-safe.
+        unsafe {
+            libc::signal(signal, libc::SIG_DFL);
+        }
     }
 }
 
 /// Routes SIGINT and SIGTERM to [`requested`] from now on.
 pub fn install() {
     #[cfg(unix)]
-    for signal in [libc::SIGINT, libc::SIGTERM] {
+    for signal in SIGNALS {
         // SAFETY: the handler only stores into an atomic and calls signal(), both async-signal-safe.
         unsafe {
             libc::signal(signal, on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t);
