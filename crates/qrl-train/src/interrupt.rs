@@ -15,10 +15,10 @@ const SIGNALS: [libc::c_int; 2] = [libc::SIGINT, libc::SIGTERM];
 extern "C" fn on_signal(signal: libc::c_int) {
     REQUESTED.store(signal, Ordering::SeqCst);
     // The next of either signal takes its default action.
-    for signal in SIGNALS {
+    for each in SIGNALS {
         // SAFETY: signal() is async-signal-safe.
         unsafe {
-            libc::signal(signal, libc::SIG_DFL);
+            libc::signal(each, libc::SIG_DFL);
         }
     }
 }

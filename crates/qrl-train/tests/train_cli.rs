@@ -439,6 +439,51 @@ fn ctrl_c_stops_the_run_with_a_checkpoint_of_its_step_and_it_resumes_exactly() {
     assert!(model(&stopped) == model(&whole), "the same weights at the end (stopped at {step})");
 }
 
+/// Whether the process still catches `signal`, from its `SigCgt` mask in /proc.
+#[cfg(target_os = "linux")]
+fn catches(pid: u32, signal: libc::c_int) -> bool {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    let mask = status.lines().find_map(|l| l.strip_prefix("SigCgt:")).map(str::trim).unwrap_or("0");
+    u64::from_str_radix(mask, 16).unwrap() & (1 << (signal - 1)) != 0
+}
+
+#[cfg(target_os = "linux")]
+#[test]
+fn a_second_signal_while_the_stop_checkpoint_is_written_ends_the_run_at_once() {
+    use std::os::unix::process::ExitStatusExt;
+    let root = tempfile::tempdir().unwrap();
+    let dir = root.path().join("run");
+    let mut child = Background::start(&[SMALL, &["--seed", "12", "--steps", "1000000", "--out", dir.to_str().unwrap()]].concat());
+    // Past the periodic checkpoint at 600: latent.csv's third row is written at step 750.
+    let rows = || std::fs::read_to_string(dir.join("latent.csv")).map_or(0, |t| t.lines().count().saturating_sub(1));
+    while rows() < 3 {
+        assert!(child.running(), "the trainer ended early");
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    let pid = child.0.id();
+    // SAFETY: kill() on the pid of a child this test has not yet waited for.
+    unsafe { libc::kill(pid as libc::pid_t, libc::SIGINT) };
+    // The first signal handled (both back to their default action), the second one before the
+    // stop's checkpoint of the replay memory is written.
+    while catches(pid, libc::SIGINT) || catches(pid, libc::SIGTERM) {
+        assert!(child.running(), "the trainer ended before the second signal");
+        std::thread::yield_now();
+    }
+    // SAFETY: as above.
+    unsafe { libc::kill(pid as libc::pid_t, libc::SIGTERM) };
+    let status = child.0.wait().unwrap();
+    assert_eq!(status.signal(), Some(libc::SIGTERM), "the second signal ends it as if unhandled, not {status:?}");
+    let latest = std::fs::read_link(dir.join("checkpoints/latest")).unwrap();
+    assert!(latest.ends_with("step-00000600"), "latest is still the periodic checkpoint: {latest:?}");
+    let steps: Vec<String> = std::fs::read_dir(dir.join("checkpoints"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|name| name.starts_with("step-"))
+        .collect();
+    assert_eq!(steps, ["step-00000600"], "no checkpoint of the stop's step");
+}
+
 #[test]
 fn a_second_trainer_on_a_folder_that_is_training_is_refused() {
     let root = tempfile::tempdir().unwrap();
