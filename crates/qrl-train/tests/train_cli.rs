@@ -86,6 +86,11 @@ fn latent_rows(dir: &Path) -> Vec<Vec<String>> {
     table(&dir.join("latent.csv"), &[])
 }
 
+/// How many rows a running trainer has written to latent.csv so far (0 before it exists).
+fn latent_rows_written(dir: &Path) -> usize {
+    std::fs::read_to_string(dir.join("latent.csv")).map_or(0, |t| t.lines().count().saturating_sub(1))
+}
+
 #[test]
 fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     let root = tempfile::tempdir().unwrap();
@@ -406,8 +411,7 @@ fn ctrl_c_stops_the_run_with_a_checkpoint_of_its_step_and_it_resumes_exactly() {
     );
     // Its second row of latent.csv is written at step 500: past the warm-up of 300, and amid the
     // updates of train.csv's row at 600 (log_every 200), which the stop must not change.
-    let rows = || std::fs::read_to_string(stopped.join("latent.csv")).map_or(0, |t| t.lines().count().saturating_sub(1));
-    while rows() < 2 && child.running() {
+    while latent_rows_written(&stopped) < 2 && child.running() {
         std::thread::sleep(std::time::Duration::from_millis(2));
     }
     // SAFETY: kill() on the pid of a child this test has not yet waited for.
@@ -455,8 +459,7 @@ fn a_second_signal_while_the_stop_checkpoint_is_written_ends_the_run_at_once() {
     let dir = root.path().join("run");
     let mut child = Background::start(&[SMALL, &["--seed", "12", "--steps", "1000000", "--out", dir.to_str().unwrap()]].concat());
     // Past the periodic checkpoint at 600: latent.csv's third row is written at step 750.
-    let rows = || std::fs::read_to_string(dir.join("latent.csv")).map_or(0, |t| t.lines().count().saturating_sub(1));
-    while rows() < 3 {
+    while latent_rows_written(&dir) < 3 {
         assert!(child.running(), "the trainer ended early");
         std::thread::sleep(std::time::Duration::from_millis(2));
     }
