@@ -14,6 +14,9 @@
 //!
 //! Rewards are the raw game score; the reward scale is applied by the learner.
 
+mod ale_state;
+
+use qrl_core::observation::FRAME_LEN;
 use qrl_core::preprocess::{FramePreprocessor, SCREEN_HEIGHT, SCREEN_LEN, SCREEN_WIDTH};
 use qrl_core::recording::Screens;
 use serde::{Deserialize, Serialize};
@@ -86,6 +89,10 @@ pub enum EnvError {
     Seed(u64),
     #[error("sticky actions must be a probability from 0 up to (not including) 1, got {0}")]
     Sticky(f32),
+    #[error("the emulator could not be created: {0}")]
+    Emulator(&'static str),
+    #[error("a saved state of {found} cannot continue a game of {expected}")]
+    OtherGame { found: Game, expected: Game },
 }
 
 /// What one agent step returns.
@@ -97,15 +104,85 @@ pub struct Step {
     pub done: bool,
 }
 
-/// A snapshot of an environment, from [`AtariEnv::save_state`].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// A snapshot of an environment, from [`AtariEnv::save_state`] or checked by [`EnvState::new`]:
+/// either way its screens have their sizes and its emulator bytes are a state of its game's ROM
+/// in the layout ALE writes, so [`AtariEnv::restore_state`] can hand them to ALE.
+#[derive(Debug, Clone, PartialEq)]
 pub struct EnvState {
-    pub emulator: Vec<u8>,
-    pub previous_screen: Vec<u8>,
-    pub screen: Vec<u8>,
-    pub frame: Vec<u8>,
-    pub lives: i32,
-    pub fresh: bool,
+    game: Game,
+    emulator: Vec<u8>,
+    previous_screen: Vec<u8>,
+    screen: Vec<u8>,
+    frame: Vec<u8>,
+    lives: i32,
+    fresh: bool,
+}
+
+/// What is wrong with the parts of a saved environment; each names the part as
+/// [`EnvState::new`] takes it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EnvStateError {
+    #[error("{part} has {found} bytes, expected {expected} ({what})")]
+    Length { part: &'static str, found: usize, expected: usize, what: &'static str },
+    #[error("emulator is not a saved {game} emulator: {problem}")]
+    Emulator { game: Game, problem: String },
+    #[error("lives is {found}, but the saved emulator has {expected}")]
+    Lives { found: i32, expected: i32 },
+}
+
+impl EnvState {
+    /// Checks the parts of a saved environment of `game` (as [`EnvState::emulator`] and the
+    /// other accessors return them): the screens' and the frame's sizes, the emulator bytes'
+    /// layout, and that `lives` is what the emulator says (unless `fresh`, not yet reset).
+    pub fn new(
+        game: Game,
+        emulator: Vec<u8>,
+        previous_screen: Vec<u8>,
+        screen: Vec<u8>,
+        frame: Vec<u8>,
+        lives: i32,
+        fresh: bool,
+    ) -> Result<Self, EnvStateError> {
+        const SCREEN: &str = "a 210x160 screen of palette indices";
+        for (part, bytes, expected, what) in [
+            ("previous_screen", &previous_screen, SCREEN_LEN, SCREEN),
+            ("screen", &screen, SCREEN_LEN, SCREEN),
+            ("frame", &frame, FRAME_LEN, "an 84x84 observation frame"),
+        ] {
+            if bytes.len() != expected {
+                return Err(EnvStateError::Length { part, found: bytes.len(), expected, what });
+            }
+        }
+        let checked = ale_state::check(&emulator, game).map_err(|problem| EnvStateError::Emulator { game, problem })?;
+        if !fresh && lives != checked.lives {
+            return Err(EnvStateError::Lives { found: lives, expected: checked.lives });
+        }
+        Ok(Self { game, emulator, previous_screen, screen, frame, lives, fresh })
+    }
+
+    pub fn game(&self) -> Game {
+        self.game
+    }
+    /// The emulator's system state as ALE serialises it.
+    pub fn emulator(&self) -> &[u8] {
+        &self.emulator
+    }
+    pub fn previous_screen(&self) -> &[u8] {
+        &self.previous_screen
+    }
+    pub fn screen(&self) -> &[u8] {
+        &self.screen
+    }
+    pub fn frame(&self) -> &[u8] {
+        &self.frame
+    }
+    pub fn lives(&self) -> i32 {
+        self.lives
+    }
+    /// Not reset since the emulator was made.
+    pub fn fresh(&self) -> bool {
+        self.fresh
+    }
 }
 
 /// One emulator with the paper's wrapper around it.
@@ -146,16 +223,28 @@ impl AtariEnv {
         std::fs::write(&path, rom.data()).map_err(|e| EnvError::Rom(game, e))?;
         let key = |k: &str| CString::new(k).expect("no NUL in a key");
         let path = CString::new(path.to_string_lossy().as_bytes()).expect("no NUL in a temp path");
-        // SAFETY: the ALE C API on a pointer we own; settings are made before loadROM, as ALE requires.
+        // SAFETY: the keys and the path are NUL-terminated strings that outlive the calls; every
+        // call after ALE_new is on the non-null pointer it returned, and the settings come before
+        // loadROM, as ALE requires.
         let ale = unsafe {
             ale_sys::setLoggerMode(2); // errors only
             let ale = ale_sys::ALE_new();
+            if ale.is_null() {
+                return Err(EnvError::Emulator("ALE_new returned no emulator"));
+            }
             ale_sys::setInt(ale, key("random_seed").as_ptr(), ale_seed);
             ale_sys::setFloat(ale, key("repeat_action_probability").as_ptr(), sticky);
             ale_sys::setInt(ale, key("frame_skip").as_ptr(), 1);
             ale_sys::loadROM(ale, path.as_ptr());
             ale
         };
+        // SAFETY: a valid ALE pointer with a ROM loaded.
+        let screen_size = unsafe { (ale_sys::getScreenWidth(ale) as usize, ale_sys::getScreenHeight(ale) as usize) };
+        if screen_size != (SCREEN_WIDTH, SCREEN_HEIGHT) {
+            // SAFETY: the pointer came from ALE_new and is freed once, here, as no AtariEnv owns it.
+            unsafe { ale_sys::ALE_del(ale) };
+            return Err(EnvError::Emulator("ALE's screen is not 160x210"));
+        }
         let mut env = Self {
             ale,
             game,
@@ -178,14 +267,10 @@ impl AtariEnv {
 
     fn read_screen(&mut self) {
         std::mem::swap(&mut self.previous_screen, &mut self.screen);
-        // SAFETY: the screen buffer holds 210x160 bytes, what getScreen writes.
-        unsafe {
-            debug_assert_eq!(
-                ale_sys::getScreenWidth(self.ale) as usize * ale_sys::getScreenHeight(self.ale) as usize,
-                SCREEN_WIDTH * SCREEN_HEIGHT
-            );
-            ale_sys::getScreen(self.ale, self.screen.as_mut_ptr());
-        }
+        // SAFETY: getScreen writes width x height bytes, which `new` checked are 160x210, into a
+        // buffer that holds SCREEN_LEN bytes: both screen buffers are made that long and never
+        // change length (`restore_state` copies into them).
+        unsafe { ale_sys::getScreen(self.ale, self.screen.as_mut_ptr()) };
         if let Some(recorded) = &mut self.recorded {
             recorded.push(&self.screen);
         }
@@ -299,7 +384,8 @@ impl AtariEnv {
     /// Everything needed to continue this episode exactly: the emulator's system state (RAM,
     /// CPU, TIA and its pseudo-random generator) and the wrapper's own.
     pub fn save_state(&self) -> EnvState {
-        // SAFETY: cloneSystemState returns a new state we encode and then delete.
+        // SAFETY: cloneSystemState returns a new state, which is deleted once; encodeState writes
+        // encodeStateLen bytes, the buffer's length.
         let emulator = unsafe {
             let state = ale_sys::cloneSystemState(self.ale);
             let len = ale_sys::encodeStateLen(state).max(0) as usize;
@@ -309,6 +395,7 @@ impl AtariEnv {
             bytes
         };
         EnvState {
+            game: self.game,
             emulator,
             previous_screen: self.previous_screen.clone(),
             screen: self.screen.clone(),
@@ -318,21 +405,29 @@ impl AtariEnv {
         }
     }
 
-    /// Continues from a saved state of an environment of the same game. The caller vouches for
-    /// the bytes (a checksum guards them on disk): ALE cannot validate a serialized state.
-    pub fn restore_state(&mut self, state: &EnvState) {
-        assert_eq!(state.screen.len(), SCREEN_LEN);
-        // SAFETY: decodeState reads exactly `len` bytes; the decoded state is deleted after use.
+    /// Continues from a saved state of an environment of the same game.
+    pub fn restore_state(&mut self, state: &EnvState) -> Result<(), EnvError> {
+        if state.game != self.game {
+            return Err(EnvError::OtherGame { found: state.game, expected: self.game });
+        }
+        let len = i32::try_from(state.emulator.len()).map_err(|_| EnvError::Emulator("a saved emulator state over 2 GiB"))?;
+        // SAFETY: decodeState copies `len` bytes from the pointer into a new state, which is
+        // deleted once. What ALE then reads from them, its reader throwing on nothing and counting
+        // no RAM past its end, rests on their layout being the one ALE writes for this game's ROM:
+        // an EnvState is made only by save_state or by EnvState::new, which checks exactly that
+        // (`ale_state`), and its game is this emulator's.
         unsafe {
-            let decoded = ale_sys::decodeState(state.emulator.as_ptr() as *const _, state.emulator.len() as i32);
+            let decoded = ale_sys::decodeState(state.emulator.as_ptr() as *const _, len);
             ale_sys::restoreSystemState(self.ale, decoded);
             ale_sys::deleteState(decoded);
         }
-        self.previous_screen.clone_from(&state.previous_screen);
-        self.screen.clone_from(&state.screen);
-        self.frame.clone_from(&state.frame);
+        // An EnvState's buffers have the lengths of ours (EnvState::new checks them).
+        self.previous_screen.copy_from_slice(&state.previous_screen);
+        self.screen.copy_from_slice(&state.screen);
+        self.frame.copy_from_slice(&state.frame);
         self.lives = state.lives;
         self.fresh = state.fresh;
+        Ok(())
     }
 
     /// The emulator's last screen as 210x160 palette indices (what recordings store).

@@ -99,7 +99,7 @@ fn a_saved_state_continues_the_episode_exactly() {
     };
     let original = play(&mut env);
     let mut other = AtariEnv::new(Game::Breakout, 99).unwrap();
-    other.restore_state(&state);
+    other.restore_state(&state).unwrap();
     let resumed = play(&mut other);
     assert!(original.len() > 20 && original.last().unwrap().1, "the episode should end");
     let first_difference = original.iter().zip(&resumed).position(|(a, b)| a != b);
@@ -137,7 +137,7 @@ fn a_saved_state_carries_over_into_the_next_episode() {
     let state = env.save_state();
     let original = play_on(&mut env);
     let mut other = AtariEnv::new(Game::Breakout, 3).unwrap();
-    other.restore_state(&state);
+    other.restore_state(&state).unwrap();
     let resumed = play_on(&mut other);
     let first_difference = original.iter().zip(&resumed).position(|(a, b)| a != b);
     assert_eq!(first_difference.map(|i| original[i].0), None, "diverges in episode (0: the saved one, 1: the next)");

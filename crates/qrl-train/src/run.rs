@@ -506,9 +506,9 @@ impl Run {
             explore: self.explore.clone(),
             sample: self.sample.clone(),
             adam_step: self.learner.adam.step,
-            env_lives: env.lives,
-            env_fresh: env.fresh,
-            emulator_crc32: crc32fast::hash(&env.emulator),
+            env_lives: env.lives(),
+            env_fresh: env.fresh(),
+            emulator_crc32: crc32fast::hash(env.emulator()),
             replay_saved: self.config.save_replay,
             interval: self.interval.clone(),
         };
@@ -521,10 +521,10 @@ impl Run {
             tensors.push((format!("target.{}", p.name), Dtype::F32, p.shape.clone(), f32_bytes(&p.value)));
         }
         let u8s = [
-            ("env.emulator", env.emulator),
-            ("env.previous_screen", env.previous_screen),
-            ("env.screen", env.screen),
-            ("env.frame", env.frame),
+            ("env.emulator", env.emulator().to_vec()),
+            ("env.previous_screen", env.previous_screen().to_vec()),
+            ("env.screen", env.screen().to_vec()),
+            ("env.frame", env.frame().to_vec()),
             ("stack", self.stack.frames().concat()),
         ];
         for (name, bytes) in u8s {
@@ -582,18 +582,17 @@ impl Run {
         if crc32fast::hash(&emulator) != meta.emulator_crc32 {
             return Err(bad("the saved emulator state is damaged (checksum mismatch)".into()));
         }
-        let env_state = EnvState {
+        let env_state = EnvState::new(
+            self.config.game,
             emulator,
-            previous_screen: tensor("env.previous_screen")?,
-            screen: tensor("env.screen")?,
-            frame: tensor("env.frame")?,
-            lives: meta.env_lives,
-            fresh: meta.env_fresh,
-        };
-        if env_state.screen.len() != qrl_core::preprocess::SCREEN_LEN || env_state.frame.len() != FRAME_LEN {
-            return Err(bad("the saved screens have the wrong size".into()));
-        }
-        self.env.restore_state(&env_state);
+            tensor("env.previous_screen")?,
+            tensor("env.screen")?,
+            tensor("env.frame")?,
+            meta.env_lives,
+            meta.env_fresh,
+        )
+        .map_err(|e| bad(format!("state file: env.{e}")))?;
+        self.env.restore_state(&env_state)?;
         let stack = tensor("stack")?;
         self.stack = FrameStack::from_frames(stack.chunks(FRAME_LEN).map(<[u8]>::to_vec).collect())
             .filter(|_| stack.len() == 4 * FRAME_LEN)
