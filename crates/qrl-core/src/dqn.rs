@@ -74,6 +74,9 @@ pub fn td_loss(q: &[f32], actions: usize, taken: &[usize], targets: &[f32]) -> (
     let mut grad = vec![0.0; q.len()];
     let mut loss = 0.0f64;
     for (b, (&a, &y)) in taken.iter().zip(targets).enumerate() {
+        // Another action would read the next sample's Q-values: the replay memory is checked for
+        // this when it is loaded, so this never fires on a memory the program built or read.
+        assert!(a < actions, "action {a} of sample {b} is not one of the {actions} Q-values");
         let error = q[b * actions + a] - y;
         loss += (error as f64).powi(2);
         grad[b * actions + a] = 2.0 * error / batch as f32;
@@ -108,6 +111,10 @@ pub enum ReplayError {
     NoEpisode,
     #[error("not a saved replay memory: {0}")]
     Corrupt(String),
+    #[error("frame {slot} of the saved replay memory {problem}")]
+    Entry { slot: usize, problem: String },
+    #[error("the saved replay memory is inconsistent: {0}")]
+    Inconsistent(String),
 }
 
 const REPLAY_MAGIC: &[u8; 8] = b"QRLRPLY1";
@@ -136,6 +143,15 @@ impl ReplayMemory {
     }
     pub fn capacity(&self) -> usize {
         self.capacity
+    }
+    /// Bytes of each stored frame.
+    pub fn frame_len(&self) -> usize {
+        self.frame_len
+    }
+    /// The frame stored last.
+    pub fn newest(&self) -> Option<&[u8]> {
+        let slot = self.len.checked_sub(1).map(|age| self.slot(age))?;
+        Some(&self.frames[slot * self.frame_len..(slot + 1) * self.frame_len])
     }
     /// Bytes the memory holds.
     pub fn bytes(&self) -> usize {
@@ -217,8 +233,9 @@ impl ReplayMemory {
         out.write_all(&flags)
     }
 
-    /// Reads what [`ReplayMemory::write_to`] wrote, checking every size.
-    pub fn read_from(input: &mut impl std::io::Read) -> Result<Self, ReplayError> {
+    /// Reads what [`ReplayMemory::write_to`] wrote for a game of `action_count` actions, checking
+    /// every size and every stored frame (see [`ReplayMemory::check`]).
+    pub fn read_from(input: &mut impl std::io::Read, action_count: usize) -> Result<Self, ReplayError> {
         use std::io::Read;
         let corrupt = |what: &str| ReplayError::Corrupt(what.to_string());
         let mut magic = [0u8; 8];
@@ -256,7 +273,13 @@ impl ReplayMemory {
         let actions = read(capacity, "actions")?;
         let rewards = read(capacity * 4, "rewards")?;
         let flags = read(capacity, "flags")?;
-        Ok(Self {
+        if let Some(slot) = flags.iter().position(|&f| f & !3 != 0) {
+            return Err(ReplayError::Entry {
+                slot,
+                problem: format!("has flags {:#04x}: only done (1) and episode start (2) exist", flags[slot]),
+            });
+        }
+        let memory = Self {
             capacity,
             frame_len,
             frames,
@@ -266,7 +289,50 @@ impl ReplayMemory {
             starts: flags.iter().map(|f| f & 2 != 0).collect(),
             next,
             len,
-        })
+        };
+        memory.check(action_count)?;
+        Ok(memory)
+    }
+
+    /// Checks that every stored frame is one that `start_episode` and `push` could have written
+    /// for a game of `action_count` actions, so that sampling never hands the TD loss another
+    /// sample's Q-value, a non-finite reward, or a stack reaching across an episode's end. A
+    /// trainer starts an episode in an empty memory and after each terminal step, so a frame
+    /// begins one exactly when the frame before it ended one (or it is the first ever stored).
+    fn check(&self, action_count: usize) -> Result<(), ReplayError> {
+        if self.len < self.capacity && self.next != self.len {
+            return Err(ReplayError::Inconsistent(format!(
+                "it holds {} of {} frames but would write the next into slot {}: a memory that is not full fills from slot 0",
+                self.len, self.capacity, self.next
+            )));
+        }
+        let entry = |slot: usize, problem: String| Err(ReplayError::Entry { slot, problem });
+        for age in 0..self.len {
+            let slot = self.slot(age);
+            let (action, reward) = (self.actions[slot], self.rewards[slot]);
+            let after_an_end = if age == 0 { (self.len < self.capacity).then_some(true) } else { Some(self.dones[self.slot(age - 1)]) };
+            if self.starts[slot] {
+                if self.dones[slot] || action != 0 || reward != 0.0 {
+                    return entry(slot, format!("begins an episode, yet has done {}, action {action}, reward {reward}", self.dones[slot]));
+                }
+                if after_an_end == Some(false) {
+                    return entry(slot, "begins an episode, yet the frame before it did not end one".into());
+                }
+            } else {
+                if action as usize >= action_count {
+                    return entry(slot, format!("has action {action}, but the game has {action_count} actions"));
+                }
+                if !reward.is_finite() {
+                    return entry(slot, format!("has reward {reward}"));
+                }
+                match (age, after_an_end) {
+                    (0, Some(true)) => return entry(slot, "is the first frame ever stored, yet does not begin an episode".into()),
+                    (_, Some(true)) => return entry(slot, "follows the frame that ended an episode, yet does not begin one".into()),
+                    _ => {}
+                }
+            }
+        }
+        Ok(())
     }
 
     /// A minibatch drawn uniformly from the stored transitions, written into `batch` (reused).
@@ -490,12 +556,63 @@ mod tests {
         let m = memory_with_two_episodes(4);
         let mut bytes = Vec::new();
         m.write_to(&mut bytes).unwrap();
-        assert_eq!(ReplayMemory::read_from(&mut &bytes[..]).unwrap(), m);
+        assert_eq!(ReplayMemory::read_from(&mut &bytes[..], 3).unwrap(), m);
         for cut in 0..bytes.len() {
-            assert!(ReplayMemory::read_from(&mut &bytes[..cut]).is_err(), "cut at {cut}");
+            assert!(ReplayMemory::read_from(&mut &bytes[..cut], 3).is_err(), "cut at {cut}");
         }
         bytes[0] = b'X';
-        assert_eq!(ReplayMemory::read_from(&mut &bytes[..]), Err(ReplayError::Corrupt("wrong magic".into())));
+        assert_eq!(ReplayMemory::read_from(&mut &bytes[..], 3), Err(ReplayError::Corrupt("wrong magic".into())));
+    }
+
+    /// The memory of `memory_with_two_episodes(10)` as bytes, passed through `edit`, read back.
+    fn read_edited(edit: impl FnOnce(&mut Vec<u8>)) -> Result<ReplayMemory, ReplayError> {
+        let mut bytes = Vec::new();
+        memory_with_two_episodes(10).write_to(&mut bytes).unwrap();
+        edit(&mut bytes);
+        ReplayMemory::read_from(&mut &bytes[..], 3)
+    }
+
+    #[test]
+    fn a_saved_memory_with_an_impossible_frame_is_refused_naming_it() {
+        // Layout: magic, four sizes, 10 one-byte frames, 10 actions, 10 rewards, 10 flags; slots
+        // 0-4 hold start, step, terminal step, start, step.
+        let (actions, rewards, flags) = (8 + 32 + 10, 8 + 32 + 20, 8 + 32 + 60);
+        let message = |edit: &dyn Fn(&mut Vec<u8>)| read_edited(edit).unwrap_err().to_string();
+        assert_eq!(message(&|b| b[actions + 1] = 7), "frame 1 of the saved replay memory has action 7, but the game has 3 actions");
+        assert_eq!(
+            message(&|b| b[rewards + 4..rewards + 8].copy_from_slice(&f32::NAN.to_le_bytes())),
+            "frame 1 of the saved replay memory has reward NaN"
+        );
+        assert_eq!(
+            message(&|b| b[flags + 2] = 2 | 4),
+            "frame 2 of the saved replay memory has flags 0x06: only done (1) and episode start (2) exist"
+        );
+        assert_eq!(
+            message(&|b| b[flags + 3] = 3),
+            "frame 3 of the saved replay memory begins an episode, yet has done true, action 0, reward 0"
+        );
+        assert_eq!(
+            message(&|b| b[flags + 3] = 0),
+            "frame 3 of the saved replay memory follows the frame that ended an episode, yet does not begin one"
+        );
+        assert_eq!(
+            message(&|b| b[flags] = 0),
+            "frame 0 of the saved replay memory is the first frame ever stored, yet does not begin an episode"
+        );
+        assert_eq!(
+            message(&|b| b[8 + 16..8 + 24].copy_from_slice(&3u64.to_le_bytes())),
+            "the saved replay memory is inconsistent: it holds 5 of 10 frames but would write the next into slot 3: \
+             a memory that is not full fills from slot 0"
+        );
+        // A done flag of 2 on a step is an episode start there, and this one has an action.
+        assert!(message(&|b| b[flags + 1] = 2).starts_with("frame 1 of the saved replay memory begins an episode, yet has"));
+        assert_eq!(
+            message(&|b| {
+                b[flags + 4] = 2;
+                b[rewards + 16..rewards + 20].copy_from_slice(&0f32.to_le_bytes());
+            }),
+            "frame 4 of the saved replay memory begins an episode, yet the frame before it did not end one"
+        );
     }
 
     #[test]

@@ -17,7 +17,7 @@ pub fn interleave(frames: [&[u8]; STACK], out: &mut [u8]) {
 }
 
 /// The rolling stack an acting agent keeps: on reset the first frame fills all four places.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct FrameStack {
     frames: Vec<Vec<u8>>,
 }

@@ -7,8 +7,25 @@
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "SavedRng")]
 pub struct Rng {
     state: [u64; 4],
+}
+
+/// A generator's state as it is saved, before it is checked.
+#[derive(Deserialize)]
+struct SavedRng {
+    state: [u64; 4],
+}
+
+impl TryFrom<SavedRng> for Rng {
+    type Error = &'static str;
+    fn try_from(saved: SavedRng) -> Result<Self, Self::Error> {
+        if saved.state == [0; 4] {
+            return Err("a random generator whose state is all zeros, which xoshiro256++ never reaches (it would draw 0 forever)");
+        }
+        Ok(Self { state: saved.state })
+    }
 }
 
 impl Rng {
@@ -102,6 +119,16 @@ mod tests {
         let mut counts = [0usize; 3];
         (0..30_000).for_each(|_| counts[rng.below(3)] += 1);
         assert!(counts.iter().all(|&c| (9_500..10_500).contains(&c)), "{counts:?}");
+    }
+
+    #[test]
+    fn a_saved_generator_goes_on_where_it_was_and_an_all_zero_one_is_refused() {
+        let mut rng = Rng::seed(9);
+        rng.next_u64();
+        let mut loaded: Rng = serde_json::from_str(&serde_json::to_string(&rng).unwrap()).unwrap();
+        assert_eq!(loaded.next_u64(), rng.next_u64());
+        let err = serde_json::from_str::<Rng>(r#"{"state":[0,0,0,0]}"#).unwrap_err().to_string();
+        assert!(err.contains("all zeros"), "{err}");
     }
 
     #[test]

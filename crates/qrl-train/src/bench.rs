@@ -186,7 +186,7 @@ fn bench_env() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let mut config = crate::config::resolve(Game::Pong, "q-baseline", None, &toml::Table::new())?;
     (config.warmup_steps, config.replay_capacity, config.checkpoint_every, config.total_steps) = (2_000, 10_000, 1_000_000, 2_000);
-    let mut run = crate::run::Run::open(config, dir.path(), false)?;
+    let mut run = crate::run::Run::open(config, dir.path(), crate::run::Start::New)?;
     run.train(false)?;
     let steps = 1_200;
     run.extend_to(2_000 + steps);

@@ -13,3 +13,4 @@ pub mod plot;
 pub mod plot_latent;
 pub mod record;
 pub mod run;
+pub mod state;

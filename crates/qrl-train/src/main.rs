@@ -70,6 +70,10 @@ struct TrainArgs {
     /// Continue the run in this folder from its latest checkpoint
     #[arg(long, conflicts_with_all = ["game", "out", "config", "seed"])]
     resume: Option<PathBuf>,
+    /// With --resume: continue from this checkpoint of the run (a folder name in its
+    /// checkpoints/, such as step-00050000) instead of the latest; the logs are cut back to it
+    #[arg(long, requires = "resume")]
+    checkpoint: Option<String>,
     /// Print the resolved config and the model's parameter count, and stop
     #[arg(long)]
     dry_run: bool,
@@ -270,7 +274,7 @@ impl Overrides {
 /// a program that signal ended.
 fn train(args: TrainArgs) -> Result<ExitCode> {
     let flags = args.overrides.layer(args.steps, args.seed);
-    let (config, dir, resume) = if let Some(dir) = &args.resume {
+    let (config, dir, start) = if let Some(dir) = &args.resume {
         let mut config = config::TrainConfig::read_run(dir)?;
         if !flags.is_empty() {
             let only_steps = flags.keys().all(|k| k == "total_steps");
@@ -280,7 +284,7 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
             config.total_steps = args.steps.unwrap_or(config.total_steps);
             config.validate()?;
         }
-        (config, dir.clone(), true)
+        (config, dir.clone(), run::Start::Resume { checkpoint: args.checkpoint.clone() })
     } else {
         let game = args.game.context("--game is required (pong or breakout), or --resume a run")?;
         let file = match &args.config {
@@ -289,7 +293,7 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
         };
         let config = config::resolve(game, &args.preset, file.as_deref(), &flags)?;
         let dir = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-seed{}", game, config.preset, config.seed)));
-        (config, dir, false)
+        (config, dir, run::Start::New)
     };
     if args.dry_run {
         let parameters = qrl_core::model::QNetwork::new(config.model_config(), config.seed)?.parameter_count();
@@ -304,7 +308,7 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
         }
         return Ok(ExitCode::SUCCESS);
     }
-    let mut run = run::Run::open(config.clone(), &dir, resume)?;
+    let mut run = run::Run::open(config.clone(), &dir, start)?;
     let start = run.step();
     if start > 0 {
         eprintln!("resuming {} at step {start} of {}", dir.display(), config.total_steps);

@@ -6,7 +6,7 @@
 //! counters, the emulator) and, optionally, `replay.bin.gz`. It is written under a temporary name
 //! and renamed when complete; `checkpoints/latest` then points at it.
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use std::fs::{self, File};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -117,6 +117,46 @@ fn point_latest(root: &Path, name: &str) -> Result<()> {
     std::os::unix::fs::symlink(name, &tmp).with_context(|| format!("linking {}", tmp.display()))?;
     fs::rename(&tmp, root.join("latest")).context("replacing checkpoints/latest")?;
     sync_dir(root)
+}
+
+/// The checkpoint folder `name` (`step-NNNNNNNN`) of the run in `run`.
+pub fn named_checkpoint(run: &Path, name: &str) -> Result<PathBuf> {
+    let dir = checkpoints_dir(run).join(name);
+    if !name.starts_with("step-") || name.contains('/') || !dir.join(MODEL_FILE).exists() {
+        let names: Vec<String> = step_checkpoints(run).iter().map(|(_, name)| name.clone()).collect();
+        bail!("{} has no checkpoint {name:?}: it has {}", run.display(), if names.is_empty() { "none".into() } else { names.join(", ") });
+    }
+    Ok(dir)
+}
+
+/// The run's `step-NNNNNNNN` checkpoints that hold weights, by step.
+fn step_checkpoints(run: &Path) -> Vec<(u64, String)> {
+    let mut found: Vec<(u64, String)> = fs::read_dir(checkpoints_dir(run))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|entry| {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let step = name.strip_prefix("step-")?.parse().ok()?;
+            entry.path().join(MODEL_FILE).exists().then_some((step, name))
+        })
+        .collect();
+    found.sort();
+    found
+}
+
+/// The error of a resume from `checkpoint` that failed with `error`, with the way on from the
+/// checkpoint before it, if there is one.
+pub fn resume_error(run: &Path, checkpoint: &Path, error: anyhow::Error) -> anyhow::Error {
+    let name = checkpoint.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let step = name.strip_prefix("step-").and_then(|s| s.parse::<u64>().ok()).unwrap_or(u64::MAX);
+    let hint = match step_checkpoints(run).into_iter().rev().find(|&(s, _)| s < step) {
+        Some((_, previous)) => {
+            format!("the checkpoint before it can be resumed instead: train --resume {} --checkpoint {previous}", run.display())
+        }
+        None => "the run has no earlier checkpoint to go on from".to_string(),
+    };
+    anyhow::anyhow!("cannot resume from {}: {error:#}; {hint}", checkpoint.display())
 }
 
 /// The folder `checkpoints/latest` points at, if there is one.

@@ -12,17 +12,15 @@
 use crate::config::TrainConfig;
 use crate::logs::{read_columns, truncate_after, Events, Table};
 use crate::persist::{self, MODEL_FILE, REPLAY_FILE, STATE_FILE};
+use crate::state::{Counters, Interval, RunState, StateLayout, RECENT_RETURNS};
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use qrl_atari::{AtariEnv, EnvState};
+use qrl_atari::AtariEnv;
 use qrl_core::checkpoint::{self, CheckpointInfo};
 use qrl_core::dqn::{Batch, Learner, ReplayMemory};
-use qrl_core::model::{greedy, ModelKind, OBS_LEN};
+use qrl_core::model::{greedy, ModelKind, QNetwork, OBS_LEN};
 use qrl_core::observation::{FrameStack, FRAME_LEN};
 use qrl_core::rng::Rng;
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
-use serde::{Deserialize, Serialize};
-use std::collections::{HashMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -41,69 +39,6 @@ pub const TRAIN_COLUMNS: [&str; 11] = [
     "wall_time",
 ];
 
-/// The counters of a run, saved with every checkpoint.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-struct Counters {
-    step: u64,
-    updates: u64,
-    episodes: u64,
-    episode_return: f64,
-    episode_length: u64,
-    /// The last 100 episode returns, newest last.
-    recent_returns: VecDeque<f64>,
-    /// Seconds spent in earlier sessions of this run.
-    elapsed: f64,
-}
-
-impl Counters {
-    fn mean_return(&self, last: usize) -> f64 {
-        let n = self.recent_returns.len().min(last);
-        if n == 0 {
-            return f64::NAN;
-        }
-        self.recent_returns.iter().rev().take(n).sum::<f64>() / n as f64
-    }
-}
-
-/// What `state.safetensors` says besides its tensors.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct StateMeta {
-    counters: Counters,
-    explore: Rng,
-    sample: Rng,
-    adam_step: u64,
-    env_lives: i32,
-    env_fresh: bool,
-    emulator_crc32: u32,
-    replay_saved: bool,
-    /// The part of a train.csv row gathered before the checkpoint, when it is not at a row's step
-    /// (absent from checkpoints written before a run could stop between rows).
-    #[serde(default)]
-    interval: Interval,
-}
-
-/// Statistics of the updates since the last row of train.csv.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Interval {
-    updates: u64,
-    loss: f64,
-    max_q: f64,
-    latent_sum: f64,
-    latent_count: usize,
-    latent_min: f32,
-    latent_max: f32,
-    active_features: f64,
-    /// Updates whose batch had not one conv feature above zero.
-    dead_updates: u64,
-    /// When this session began timing the interval, and at which step: for steps_per_s.
-    #[serde(skip)]
-    started: Option<Instant>,
-    #[serde(skip)]
-    start_step: u64,
-}
-
 /// How [`Run::train`] ended; either way with a checkpoint of the step it ended at.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Ending {
@@ -111,6 +46,16 @@ pub enum Ending {
     Finished,
     /// Before `total_steps`, asked to stop by this signal (see [`crate::interrupt`]).
     Interrupted { signal: i32 },
+}
+
+/// Where a run starts.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Start {
+    /// A new run; the folder must not hold one.
+    New,
+    /// The run in the folder, from its latest checkpoint, or from the one of the given name
+    /// (`step-NNNNNNNN`) inside its `checkpoints/`.
+    Resume { checkpoint: Option<String> },
 }
 
 pub struct Run {
@@ -184,27 +129,26 @@ fn dead_stack_warning(step: u64, updates: u64) -> String {
     )
 }
 
-fn f32_bytes(values: &[f32]) -> Vec<u8> {
-    values.iter().flat_map(|v| v.to_le_bytes()).collect()
-}
-
 impl Run {
-    /// A new run in `dir` (which must not hold one), or the run in `dir` continued from its
-    /// latest checkpoint.
-    pub fn open(config: TrainConfig, dir: &Path, resume: bool) -> Result<Self> {
+    /// A new run in `dir` (which must not hold one), or the run in `dir` continued from the
+    /// checkpoint `start` names. A checkpoint that cannot be resumed is an error that leaves the
+    /// folder as it was and names the checkpoint before it.
+    pub fn open(config: TrainConfig, dir: &Path, start: Start) -> Result<Self> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating the run folder {}", dir.display()))?;
         let lock = persist::lock_run_folder(dir)?;
         let config_path = dir.join(crate::config::RUN_CONFIG_FILE);
-        if !resume && config_path.exists() {
-            bail!("{} already holds a run: resume it with --resume {0}, or choose another --out", dir.display());
-        }
+        let checkpoint = match &start {
+            Start::New if config_path.exists() => {
+                bail!("{} already holds a run: resume it with --resume {0}, or choose another --out", dir.display())
+            }
+            Start::New => None,
+            Start::Resume { checkpoint: None } => persist::latest_checkpoint(dir),
+            Start::Resume { checkpoint: Some(name) } => Some(persist::named_checkpoint(dir, name)?),
+        };
         let seed = config.seed;
-        // The emulator comes first: a seed it refuses must not leave a config behind that blocks the next try.
         let env = AtariEnv::new(config.game, seed)?;
-        persist::write_atomic(&config_path, config.to_toml().as_bytes())?;
         let learner = Learner::from_config(config.model_config(), seed, config.update_config())?;
         let replay = ReplayMemory::new(config.replay_capacity, FRAME_LEN);
-        let latest = if resume { persist::latest_checkpoint(dir) } else { None };
         let mut run = Self {
             stack: FrameStack::new(&[0; FRAME_LEN]),
             explore: Rng::stream(seed, "exploration"),
@@ -223,8 +167,8 @@ impl Run {
             learner,
             replay,
         };
-        match latest {
-            Some(checkpoint) => run.restore(&checkpoint)?,
+        match checkpoint {
+            Some(checkpoint) => run.restore(&checkpoint).map_err(|e| persist::resume_error(dir, &checkpoint, e))?,
             None => {
                 // Nothing to continue from: start over, dropping rows a killed first session left.
                 truncate_tables(dir, 0)?;
@@ -233,6 +177,8 @@ impl Run {
                 run.replay.start_episode(&first);
             }
         }
+        // Only now, with the checkpoint read and checked: a run that cannot start leaves its folder as it was.
+        persist::write_atomic(&config_path, run.config.to_toml().as_bytes())?;
         let resumed_at = (run.counters.step > 0).then_some(run.counters.step);
         let model = run.config.model_config();
         let latent_features = if model.kind == ModelKind::Mnih { 0 } else { model.latent_features() };
@@ -382,7 +328,7 @@ impl Run {
         let c = &mut self.counters;
         c.episodes += 1;
         c.recent_returns.push_back(c.episode_return);
-        if c.recent_returns.len() > 100 {
+        if c.recent_returns.len() > RECENT_RETURNS {
             c.recent_returns.pop_front();
         }
         let (mean_10, mean_100) = (c.mean_return(10), c.mean_return(100));
@@ -497,128 +443,73 @@ impl Run {
         persist::save_checkpoint(&self.dir, self.counters.step, &model, &state, writer)
     }
 
+    /// The shapes a state of this run has, for weights at `step`.
+    fn state_layout(&self, step: u64) -> StateLayout {
+        let params = self.learner.online.params().iter().map(|p| (p.name.clone(), p.shape.clone())).collect();
+        StateLayout { game: self.config.game, params, step }
+    }
+
     fn state_bytes(&self) -> Vec<u8> {
-        let env = self.env.save_state();
         let mut counters = self.counters.clone();
         counters.elapsed = self.elapsed();
-        let meta = StateMeta {
+        let state = RunState {
             counters,
+            interval: self.interval.clone(),
             explore: self.explore.clone(),
             sample: self.sample.clone(),
             adam_step: self.learner.adam.step,
-            env_lives: env.lives(),
-            env_fresh: env.fresh(),
-            emulator_crc32: crc32fast::hash(env.emulator()),
+            adam_m: self.learner.adam.m.clone(),
+            adam_v: self.learner.adam.v.clone(),
+            target: self.learner.target.params().iter().map(|p| p.value.clone()).collect(),
+            env: self.env.save_state(),
+            stack: self.stack.clone(),
             replay_saved: self.config.save_replay,
-            interval: self.interval.clone(),
         };
-        let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
-        for (i, p) in self.learner.online.params().iter().enumerate() {
-            tensors.push((format!("adam.m.{}", p.name), Dtype::F32, p.shape.clone(), f32_bytes(&self.learner.adam.m[i])));
-            tensors.push((format!("adam.v.{}", p.name), Dtype::F32, p.shape.clone(), f32_bytes(&self.learner.adam.v[i])));
-        }
-        for p in self.learner.target.params() {
-            tensors.push((format!("target.{}", p.name), Dtype::F32, p.shape.clone(), f32_bytes(&p.value)));
-        }
-        let u8s = [
-            ("env.emulator", env.emulator().to_vec()),
-            ("env.previous_screen", env.previous_screen().to_vec()),
-            ("env.screen", env.screen().to_vec()),
-            ("env.frame", env.frame().to_vec()),
-            ("stack", self.stack.frames().concat()),
-        ];
-        for (name, bytes) in u8s {
-            tensors.push((name.into(), Dtype::U8, vec![bytes.len()], bytes));
-        }
-        let views = tensors.iter().map(|(n, d, s, b)| (n.as_str(), TensorView::new(*d, s.clone(), b).expect("sizes match")));
-        let metadata = HashMap::from([("qrl.trainer".to_string(), serde_json::to_string(&meta).expect("serialises"))]);
-        safetensors::serialize(views, Some(metadata)).expect("in-memory serialisation")
+        state.encode(&self.state_layout(self.counters.step))
     }
 
     /// Continues from a checkpoint folder: weights, optimiser, target, RNGs, counters, the
     /// emulator mid-episode, the replay memory; the CSVs are cut back to the checkpoint's step.
-    /// A checkpoint of weights alone is continued by [`Run::restart_from_weights`].
+    /// Every file is read and checked before any of it is used, so a damaged checkpoint changes
+    /// nothing. A checkpoint of weights alone is continued by [`Run::restart_from_weights`].
     fn restore(&mut self, dir: &Path) -> Result<()> {
-        let bad = |what: String| anyhow!("cannot resume from {}: {what}", dir.display());
-        let model = std::fs::read(dir.join(MODEL_FILE)).with_context(|| format!("reading {}", dir.join(MODEL_FILE).display()))?;
-        let (online, info) =
-            checkpoint::load_expecting(&model, &self.config.model_config(), self.config.game.name()).map_err(|e| bad(e.to_string()))?;
+        let read = |file: &str| {
+            let path = dir.join(file);
+            std::fs::read(&path).with_context(|| format!("reading {}", path.display()))
+        };
+        let (online, info) = checkpoint::load_expecting(&read(MODEL_FILE)?, &self.config.model_config(), self.config.game.name())
+            .map_err(|e| anyhow!("{MODEL_FILE}: {e}"))?;
         if !dir.join(STATE_FILE).exists() {
             return self.restart_from_weights(dir, online, info.step);
         }
-        let state = std::fs::read(dir.join(STATE_FILE)).with_context(|| format!("reading {}", dir.join(STATE_FILE).display()))?;
-        let tensors = SafeTensors::deserialize(&state).map_err(|e| bad(format!("state file: {e}")))?;
-        let (_, header) = SafeTensors::read_metadata(&state).map_err(|e| bad(format!("state file: {e}")))?;
-        let meta_json = header
-            .metadata()
-            .as_ref()
-            .and_then(|m| m.get("qrl.trainer"))
-            .ok_or_else(|| bad("state file has no trainer metadata".into()))?;
-        let meta: StateMeta = serde_json::from_str(meta_json).map_err(|e| bad(format!("state metadata: {e}")))?;
-        if meta.counters.step != info.step {
-            return Err(bad(format!("model is at step {} but state at {}", info.step, meta.counters.step)));
-        }
-        let tensor = |name: &str| -> Result<Vec<u8>> {
-            Ok(tensors.tensor(name).map_err(|_| bad(format!("state file lacks {name}")))?.data().to_vec())
-        };
-        let floats = |name: &str, len: usize| -> Result<Vec<f32>> {
-            let bytes = tensor(name)?;
-            if bytes.len() != 4 * len {
-                return Err(bad(format!("{name} has the wrong size")));
-            }
-            Ok(bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
-        };
+        let state = RunState::decode(&read(STATE_FILE)?, &self.state_layout(info.step)).map_err(|e| anyhow!("{STATE_FILE}: {e}"))?;
+        let replay = self.read_replay(dir, &state)?;
+
         self.learner.online = online;
-        let names: Vec<(String, usize)> = self.learner.online.params().iter().map(|p| (p.name.clone(), p.value.len())).collect();
-        for (i, (name, len)) in names.iter().enumerate() {
-            self.learner.adam.m[i] = floats(&format!("adam.m.{name}"), *len)?;
-            self.learner.adam.v[i] = floats(&format!("adam.v.{name}"), *len)?;
+        self.learner.adam.step = state.adam_step;
+        self.learner.adam.m = state.adam_m;
+        self.learner.adam.v = state.adam_v;
+        for (p, values) in self.learner.target.params_mut().into_iter().zip(state.target) {
+            p.value = values;
         }
-        for (p, (name, len)) in self.learner.target.params_mut().into_iter().zip(&names) {
-            p.value = floats(&format!("target.{name}"), *len)?;
-        }
-        self.learner.adam.step = meta.adam_step;
-        let emulator = tensor("env.emulator")?;
-        if crc32fast::hash(&emulator) != meta.emulator_crc32 {
-            return Err(bad("the saved emulator state is damaged (checksum mismatch)".into()));
-        }
-        let env_state = EnvState::new(
-            self.config.game,
-            emulator,
-            tensor("env.previous_screen")?,
-            tensor("env.screen")?,
-            tensor("env.frame")?,
-            meta.env_lives,
-            meta.env_fresh,
-        )
-        .map_err(|e| bad(format!("state file: env.{e}")))?;
-        self.env.restore_state(&env_state)?;
-        let stack = tensor("stack")?;
-        self.stack = FrameStack::from_frames(stack.chunks(FRAME_LEN).map(<[u8]>::to_vec).collect())
-            .filter(|_| stack.len() == 4 * FRAME_LEN)
-            .ok_or_else(|| bad("the saved frame stack has the wrong size".into()))?;
-        let replay_path = dir.join(REPLAY_FILE);
-        if replay_path.exists() {
-            let file = std::fs::File::open(&replay_path)?;
-            let mut gz = flate2::read::GzDecoder::new(std::io::BufReader::new(file));
-            let replay = ReplayMemory::read_from(&mut gz).map_err(|e| bad(format!("{}: {e}", replay_path.display())))?;
-            if replay.capacity() != self.config.replay_capacity {
-                return Err(bad("the saved replay memory has another capacity than the config".into()));
+        self.env.restore_state(&state.env)?;
+        self.stack = state.stack;
+        match replay {
+            Some(replay) => self.replay = replay,
+            None => {
+                // Without the memory, the resumed run refills it: it continues, but not exactly.
+                eprintln!(
+                    "note: {} has no replay memory; the resumed run refills it for {} steps before it learns again",
+                    dir.display(),
+                    self.frames_before_learning()
+                );
+                self.replay.start_episode(self.env.frame());
             }
-            self.replay = replay;
-        } else {
-            // Without the memory, the resumed run refills it: it continues, but not exactly.
-            eprintln!(
-                "note: {} has no replay memory; the resumed run refills it for {} steps before it learns again",
-                dir.display(),
-                self.frames_before_learning()
-            );
-            self.replay.start_episode(self.env.frame());
         }
-        self.explore = meta.explore;
-        self.sample = meta.sample;
-        self.counters = meta.counters;
-        self.interval = meta.interval;
+        self.explore = state.explore;
+        self.sample = state.sample;
+        self.counters = state.counters;
+        self.interval = state.interval;
         let step = self.counters.step;
         let [episodes, ..] = truncate_tables(&self.dir, step)?;
         if episodes as u64 != self.counters.episodes {
@@ -627,13 +518,44 @@ impl Run {
         Ok(())
     }
 
+    /// The checkpoint's replay memory, if it has one, checked against this run and `state`.
+    fn read_replay(&self, dir: &Path, state: &RunState) -> Result<Option<ReplayMemory>> {
+        let path = dir.join(REPLAY_FILE);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let damaged = |problem: String| {
+            anyhow!(
+                "{REPLAY_FILE}: {problem} (to go on from this checkpoint without the memory, which the run then refills, \
+                 move {} away)",
+                path.display()
+            )
+        };
+        let file = std::fs::File::open(&path).with_context(|| format!("opening {}", path.display()))?;
+        let mut gz = flate2::read::GzDecoder::new(std::io::BufReader::new(file));
+        let replay = ReplayMemory::read_from(&mut gz, self.config.model_config().actions).map_err(|e| damaged(e.to_string()))?;
+        if replay.capacity() != self.config.replay_capacity || replay.frame_len() != FRAME_LEN {
+            return Err(damaged(format!(
+                "it holds {} frames of {} bytes, the run's config {} of {FRAME_LEN}",
+                replay.capacity(),
+                replay.frame_len(),
+                self.config.replay_capacity
+            )));
+        }
+        // Every step stores the environment's frame last, and so does every reset.
+        if replay.newest() != Some(state.env.frame()) {
+            return Err(damaged("its newest frame is not the saved environment's: it belongs to another step".into()));
+        }
+        Ok(Some(replay))
+    }
+
     /// Continues from a checkpoint that holds only its weights (`model.safetensors`: what
     /// `results/` keeps of a long run, so that it outlives its machine). The step is the
     /// checkpoint's, so the schedules go on from there; the target network is the online one,
     /// Adam starts again, the random generators are new streams of the seed for this step, the
     /// game starts a new episode and the replay memory refills before the run learns again. The
     /// episode count and the recent returns come from `episodes.csv`, cut back to the step.
-    fn restart_from_weights(&mut self, dir: &Path, online: qrl_core::model::QNetwork, step: u64) -> Result<()> {
+    fn restart_from_weights(&mut self, dir: &Path, online: QNetwork, step: u64) -> Result<()> {
         let seed = self.config.seed;
         self.learner.online = online;
         self.learner.sync_target();
@@ -649,7 +571,7 @@ impl Run {
             step,
             updates: updates.last().map_or(0, |&u| u as u64),
             episodes: returns.len() as u64,
-            recent_returns: returns.iter().rev().take(100).rev().copied().collect(),
+            recent_returns: returns.iter().rev().take(RECENT_RETURNS).rev().copied().collect(),
             elapsed: wall_time.last().copied().filter(|t| t.is_finite()).unwrap_or(0.0),
             ..Counters::default()
         };
