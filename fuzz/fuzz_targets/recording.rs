@@ -1,5 +1,6 @@
 //! Any bytes as a recording: an error or a recording whose every step replays, never a panic.
 #![no_main]
+#![forbid(unsafe_code)]
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
     if let Ok(recording) = qrl_core::recording::Recording::parse(data) {
         let mut cache = qrl_core::recording::FrameCache::default();

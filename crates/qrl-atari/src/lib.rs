@@ -187,6 +187,8 @@ impl EnvState {
 
 /// One emulator with the paper's wrapper around it.
 pub struct AtariEnv {
+    /// Non-null, from `ALE_new`, with the game's ROM loaded and a 160x210 screen; freed only by
+    /// `Drop`. This is the "valid ALE pointer" every call into ALE relies on.
     ale: *mut ale_sys::ALEInterface,
     game: Game,
     preprocessor: FramePreprocessor,

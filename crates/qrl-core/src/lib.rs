@@ -14,10 +14,14 @@
 //!   products, work spread over the cores (results independent of the thread count), the seeded
 //!   generator, NumPy arrays, box-plot summaries.
 
+// Unsafe code lives in one module, the vector kernels of the matrix products.
+#![deny(unsafe_code)]
+
 pub mod checkpoint;
 pub mod circuit;
 pub mod dqn;
 pub mod layers;
+#[allow(unsafe_code)]
 pub mod linalg;
 pub mod model;
 pub mod npy;

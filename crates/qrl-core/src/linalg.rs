@@ -125,7 +125,9 @@ pub mod simd {
     pub const UNIT: &str = if cfg!(target_feature = "avx512f") { "avx512" } else { "avx2" };
 
     /// One vector register of `LANES` floats, and the few operations the kernel needs, on one
-    /// width's intrinsics.
+    /// width's intrinsics. Each is unsafe as the intrinsics are: it needs the instructions of its
+    /// width (AVX-512F, or AVX2 and FMA), which the build's target features guarantee wherever
+    /// this module is compiled (`cfg(vector_kernel)`).
     #[derive(Clone, Copy)]
     struct V(Register);
 
@@ -134,27 +136,42 @@ pub mod simd {
             type Register = $register;
             impl V {
                 const LANES: usize = $lanes;
+                /// # Safety
+                /// The processor has the vector unit of [`V`].
                 #[inline(always)]
                 unsafe fn zero() -> Self {
                     Self($zero())
                 }
+                /// # Safety
+                /// The processor has the vector unit of [`V`].
                 #[inline(always)]
                 unsafe fn splat(x: f32) -> Self {
                     Self($splat(x))
                 }
+                /// # Safety
+                /// The processor has the vector unit of [`V`], and `LANES` floats at `p` are
+                /// readable (no alignment needed).
                 #[inline(always)]
                 unsafe fn load(p: *const f32) -> Self {
                     Self($load(p))
                 }
+                /// # Safety
+                /// The processor has the vector unit of [`V`], and `LANES` floats at `p` are
+                /// writable (no alignment needed).
                 #[inline(always)]
                 unsafe fn store(self, p: *mut f32) {
                     $store(p, self.0)
                 }
                 /// self * b + c, rounded once.
+                ///
+                /// # Safety
+                /// The processor has the vector unit of [`V`].
                 #[inline(always)]
                 unsafe fn mul_add(self, b: Self, c: Self) -> Self {
                     Self($fmadd(self.0, b.0, c.0))
                 }
+                /// # Safety
+                /// The processor has the vector unit of [`V`].
                 #[inline(always)]
                 unsafe fn mul(self, b: Self) -> Self {
                     Self($mul(self.0, b.0))
@@ -228,6 +245,10 @@ pub mod simd {
     }
 
     /// Picks the kernel instance for a tile of `rows` x `LANES nv`.
+    ///
+    /// # Safety
+    ///
+    /// As for [`kernel`], with `rows` and `nv` among the tile shapes of [`tile_shape`].
     #[allow(clippy::too_many_arguments)]
     unsafe fn tile(
         rows: usize,
@@ -265,6 +286,12 @@ pub mod simd {
     }
 
     /// c[R, LANES NV] = alpha * a[R, kc] b[kc, LANES NV] + beta * c, the accumulators in registers.
+    ///
+    /// # Safety
+    ///
+    /// `a.offset(r * rsa + p * csa)` must be readable for every row r < R and inner index
+    /// p < kc, `b.add(p * ldb + j)` readable and `c.add(r * ldc + j)` readable and writable for
+    /// every column j < LANES NV, and the processor must have the vector unit of [`V`].
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     unsafe fn kernel<const R: usize, const NV: usize>(

@@ -2,10 +2,14 @@
 //! config and files, evaluation, recordings, plots and benchmarks. A library too, so that the
 //! fuzz targets and tests can reach the config and file formats.
 
+// Unsafe code lives in one module, the signal handling.
+#![deny(unsafe_code)]
+
 pub mod bench;
 pub mod circuit_cmd;
 pub mod config;
 pub mod eval;
+#[allow(unsafe_code)]
 pub mod interrupt;
 pub mod logs;
 pub mod persist;

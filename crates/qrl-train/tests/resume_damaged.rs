@@ -142,6 +142,25 @@ fn every_tensor_cut_short_lengthened_retyped_or_missing_is_named() {
     assert_eq!(decode_error(&other_step, breakout), "tensor stack does not end with env.frame: they come from different steps");
 }
 
+/// ALE 0.6, given this state, writes 100,000 bytes into the RIOT's 128 of RAM (AddressSanitizer
+/// reports the heap overflow in `M6532::load`): the layout check stops it, checksum or not.
+#[test]
+fn an_emulator_state_ale_would_overflow_on_is_refused_even_with_its_checksum_right() {
+    let (breakout, _) = runs();
+    let crafted = rewrite(&state_bytes(breakout), |tensors, meta| {
+        let emulator = &mut tensor(tensors, "env.emulator").3;
+        let ram = emulator.windows(5).position(|w| w == b"M6532").unwrap() + 5;
+        emulator[ram..ram + 4].copy_from_slice(&100_000i32.to_le_bytes());
+        meta["emulator_crc32"] = crc32fast::hash(emulator).into();
+    });
+    let message = decode_error(&crafted, breakout);
+    assert!(
+        message.starts_with("tensor env.emulator is not a saved breakout emulator: M6532's RAM size at byte")
+            && message.ends_with("is 100000, the Atari 2600 has 128 bytes"),
+        "{message}"
+    );
+}
+
 #[test]
 fn a_state_cut_at_every_byte_of_its_header_and_then_some_is_unreadable() {
     let (breakout, _) = runs();

@@ -4,6 +4,8 @@
 //! runs and returns the result in a shape JavaScript can draw. Every failure reaches JavaScript
 //! as an exception whose message names the problem; nothing panics.
 
+#![forbid(unsafe_code)]
+
 use qrl_core::dqn::{Batch, Learner, ReplayMemory, UpdateConfig};
 use qrl_core::model::{QNetwork, OBS_LEN};
 use qrl_core::optim::{AdamConfig, LearningRates};
