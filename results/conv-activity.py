@@ -1,7 +1,7 @@
 """How alive is a checkpoint's conv stack? For each conv layer, the share of its ReLU outputs above
 zero over Pong screens, and how much the latent features (pre's outputs) vary from screen to screen.
 
-    python3 results/conv-activity.py ../shared/testdata/pipeline/pong_obs.npy runs/pong-c1/checkpoints/step-*/model.safetensors
+    python3 results/conv-activity.py tests/data/pipeline/pong_obs.npy runs/pong-c1/checkpoints/step-*/model.safetensors
 
 The screens are the 301 observations of the Gymnasium reference episode (random play, made by
 independent tools); every 10th step's 4-frame stack is used. The forward pass is written here in

@@ -1,8 +1,8 @@
 """Extracts the published learning curves of the paper's classical Mnih reference (its figure
-`classical-mnih`, pgfplots data in ../shared/paper/hybrid-qrl-atari.tex) into CSVs for
+`classical-mnih`, pgfplots data in the paper's LaTeX source) into CSVs for
 `train plot --reference`.
 
-    python3 results/paper/extract.py ../shared/paper/hybrid-qrl-atari.tex results/paper
+    python3 results/paper/extract.py path/to/hybrid-qrl-atari.tex results/paper
 
 The figure is matplotlib output (tikzplotlib): each curve is an `\\addplot table` of the mean
 over the paper's runs, preceded by a `\\path ... --cycle` of its shaded band, which

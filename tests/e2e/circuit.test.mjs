@@ -1,5 +1,5 @@
 // The circuit page (web/circuit.html) against cirq: its sliders and θ presets are set to the first
-// two cases of shared/testdata/pqc, and every qubit's <Z> the page shows must be cirq's; the
+// two cases of tests/data/pqc, and every qubit's <Z> the page shows must be cirq's; the
 // diagram must show the angles the simulation was given.
 import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
@@ -8,7 +8,7 @@ import { fileURLToPath } from "node:url";
 import { join } from "node:path";
 import { WEB, serveWeb, launchChromium, checkpointTensor } from "./harness.mjs";
 
-const CASES = fileURLToPath(new URL("../../../shared/testdata/pqc/cases.json", import.meta.url));
+const CASES = fileURLToPath(new URL("../data/pqc/cases.json", import.meta.url));
 
 let server, browser, page;
 const pageErrors = [];

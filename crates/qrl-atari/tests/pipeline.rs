@@ -1,11 +1,11 @@
-//! The environment against Gymnasium's AtariPreprocessing on ale-py (shared/testdata/pipeline):
+//! The environment against Gymnasium's AtariPreprocessing on ale-py (tests/data/pipeline):
 //! the same actions give the same 301 observations and 300 rewards, bit for bit.
 
 use qrl_atari::{AtariEnv, Game};
 use qrl_core::npy::Array;
 
 fn load(name: &str) -> Array {
-    let path = format!("{}/../../../shared/testdata/pipeline/{name}.npy", env!("CARGO_MANIFEST_DIR"));
+    let path = format!("{}/../../tests/data/pipeline/{name}.npy", env!("CARGO_MANIFEST_DIR"));
     Array::parse(&std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"))).unwrap()
 }
 

@@ -70,7 +70,7 @@ impl Gate {
 }
 
 /// Expectations and full Jacobians of one sample, with the index conventions of
-/// `shared/testdata/pqc/README.md`: `theta[i][j] = d<Z_i>/d theta_j`, `inputs[i][k] = d<Z_i>/d x_k`.
+/// `tests/data/pqc/README.md`: `theta[i][j] = d<Z_i>/d theta_j`, `inputs[i][k] = d<Z_i>/d x_k`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Jacobians {
     pub expectations: Vec<f64>,

@@ -69,7 +69,7 @@ mod tests {
     }
 }
 
-/// The preprocessing a model was trained with (SPEC.md, "Environment"); stored in checkpoints and
+/// The preprocessing a model was trained with (docs/paper.md, "The environment"); stored in checkpoints and
 /// recordings so that a model is never fed frames prepared another way.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -3,7 +3,7 @@
 //! frames of a step, and OpenCV's `INTER_AREA` resize of the whole 210x160 screen to 84x84.
 //!
 //! The resize reproduces OpenCV bit for bit: the same area tables, float32 weights and sums, and
-//! the same accumulation order (see `shared/testdata/preprocess/inter_area_reference.py`).
+//! the same accumulation order (see `tests/data/preprocess/inter_area_reference.py`).
 
 pub const SCREEN_HEIGHT: usize = 210;
 pub const SCREEN_WIDTH: usize = 160;

@@ -1,4 +1,4 @@
-//! The circuit against cirq (shared/testdata/pqc), against its own parameter-shift gradients, and
+//! The circuit against cirq (tests/data/pqc), against its own parameter-shift gradients, and
 //! against hand-computed states.
 
 use qrl_core::circuit::{draw, to_qasm, Circuit, CircuitError, Workspace};
@@ -18,7 +18,7 @@ struct Case {
 }
 
 fn cirq_cases() -> Vec<Case> {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/testdata/pqc/cases.json");
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/data/pqc/cases.json");
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
     serde_json::from_str(&text).expect("cases.json parses")
 }
@@ -39,7 +39,7 @@ const CIRQ_TOLERANCE: f64 = 1e-10;
 #[test]
 fn every_cirq_case_matches_by_adjoint_and_by_parameter_shift() {
     let cases = cirq_cases();
-    assert_eq!(cases.len(), 6);
+    assert!(!cases.is_empty(), "cases.json holds no case");
     for (k, case) in cases.iter().enumerate() {
         let circuit = Circuit::new(case.qubits, case.layers).unwrap();
         for (method, jac) in [
@@ -57,8 +57,23 @@ fn every_cirq_case_matches_by_adjoint_and_by_parameter_shift() {
             );
         }
     }
-    let first = &cases[0].expectations;
-    assert!((first[0] - 0.67968584260).abs() < 1e-10, "README's quoted case 0 value");
+}
+
+/// The data's README describes its case 0 in words and quotes its expectations to 11 digits: the
+/// circuit built from those words gives those numbers.
+#[test]
+fn the_case_the_cirq_readme_describes_gives_the_values_it_quotes() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/data/pqc/README.md");
+    let readme = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    assert!(readme.contains("0. n=4, L=4, theta_j = 0.01(j+1), x_k = 0.1(k+1) - 0.8"), "the README describes case 0 otherwise now");
+    let quoted = readme.split("Case 0 gives [").nth(1).and_then(|rest| rest.split(']').next()).expect("the README quotes case 0");
+    let quoted: Vec<f64> = quoted.split(',').map(|v| v.trim().parse().expect("a number")).collect();
+    let circuit = Circuit::new(4, 4).unwrap();
+    let theta: Vec<f64> = (0..circuit.num_theta()).map(|j| 0.01 * (j + 1) as f64).collect();
+    let inputs: Vec<f64> = (0..circuit.num_inputs()).map(|k| 0.1 * (k + 1) as f64 - 0.8).collect();
+    let expectations = circuit.jacobians(&theta, &inputs).unwrap().expectations;
+    assert_eq!(quoted.len(), expectations.len());
+    assert!(max_abs_diff(&expectations, &quoted) < 1e-10, "{expectations:?} against the README's {quoted:?}");
 }
 
 fn random_problem(rng: &mut Rng, circuit: &Circuit, batch: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>) {

@@ -1,10 +1,10 @@
-//! Preprocessing against OpenCV and ALE (shared/testdata/preprocess): bit for bit.
+//! Preprocessing against OpenCV and ALE (tests/data/preprocess): bit for bit.
 
 use qrl_core::npy::Array;
 use qrl_core::preprocess::{gray, rgb, FramePreprocessor, SCREEN_LEN};
 
 fn load(name: &str) -> Array {
-    let path = format!("{}/../../../shared/testdata/preprocess/{name}.npy", env!("CARGO_MANIFEST_DIR"));
+    let path = format!("{}/../../tests/data/preprocess/{name}.npy", env!("CARGO_MANIFEST_DIR"));
     Array::parse(&std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"))).unwrap()
 }
 

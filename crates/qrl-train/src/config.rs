@@ -1,7 +1,7 @@
 //! Every hyperparameter of a training run, in one place, with its default.
 //!
 //! A run's config is built in layers, each a set of keys overriding the one before:
-//! the defaults below (SPEC.md), then the preset (a row of the paper's table), then a TOML file
+//! the defaults below (docs/paper.md), then the preset (a row of the paper's table), then a TOML file
 //! (`--config`), then command-line flags. Unknown keys and out-of-range values are errors.
 
 use anyhow::{bail, Context, Result};
@@ -72,7 +72,7 @@ pub struct TrainConfig {
 }
 
 impl TrainConfig {
-    /// SPEC.md's defaults: the hybrid baseline on `game`.
+    /// The paper's defaults (docs/paper.md): the hybrid baseline on `game`.
     pub fn defaults(game: Game) -> Self {
         Self {
             game,

@@ -42,7 +42,7 @@ pub struct EvalArgs {
     json: bool,
 }
 
-/// Epsilon of the paper's policy at the end of training (SPEC.md, "DQN").
+/// Epsilon of the paper's policy at the end of training (docs/paper.md, "Learning").
 pub const POLICY_EPSILON: f64 = 0.01;
 
 /// Reads a model file, or the model file of a checkpoint folder.

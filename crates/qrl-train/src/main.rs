@@ -92,7 +92,7 @@ struct TrainArgs {
 }
 
 /// Every hyperparameter, as a flag (`config.rs` has them all in one place). The defaults named
-/// are SPEC.md's, the `q-baseline` preset's; another preset changes some of them, and
+/// are the paper's (docs/paper.md), the `q-baseline` preset's; another preset changes some of them, and
 /// `--dry-run` prints what a run gets.
 #[derive(Args)]
 struct Overrides {

@@ -133,7 +133,7 @@ fn read_run(dir: &Path) -> Result<Curve> {
     })
 }
 
-/// Where a preset stands in the paper's table (SPEC.md): settings are drawn in that order.
+/// Where a preset stands in the paper's table (docs/paper.md): settings are drawn in that order.
 fn preset_order(preset: &str) -> usize {
     crate::config::PRESETS.iter().position(|(name, _)| *name == preset).unwrap_or(usize::MAX)
 }

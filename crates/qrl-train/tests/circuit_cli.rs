@@ -17,7 +17,7 @@ fn train(args: &[&str], stdin: &str) -> Output {
 }
 
 fn cirq_cases() -> Vec<Value> {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/testdata/pqc/cases.json");
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/data/pqc/cases.json");
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 

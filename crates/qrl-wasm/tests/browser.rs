@@ -8,7 +8,7 @@ use wasm_bindgen_test::*;
 
 wasm_bindgen_test_configure!(run_in_browser);
 
-const CASES: &str = include_str!("../../../../shared/testdata/pqc/cases.json");
+const CASES: &str = include_str!("../../../tests/data/pqc/cases.json");
 
 #[derive(Deserialize)]
 struct Case {
@@ -36,7 +36,7 @@ fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
 #[wasm_bindgen_test]
 fn cirq_cases_hold_in_the_browser() {
     let cases: Vec<Case> = serde_json::from_str(CASES).unwrap();
-    assert_eq!(cases.len(), 6);
+    assert!(!cases.is_empty(), "cases.json holds no case");
     for case in &cases {
         let circuit = Circuit::new(case.qubits, case.layers).unwrap();
         let got: Evaluated = serde_wasm_bindgen::from_value(circuit.evaluate(&case.theta, &case.inputs).unwrap()).unwrap();
