@@ -159,10 +159,31 @@ pub fn resume_error(run: &Path, checkpoint: &Path, error: anyhow::Error) -> anyh
     anyhow::anyhow!("cannot resume from {}: {error:#}; {hint}", checkpoint.display())
 }
 
-/// The folder `checkpoints/latest` points at, if there is one.
-pub fn latest_checkpoint(run: &Path) -> Option<PathBuf> {
+/// The folder `checkpoints/latest` points at, or None when the run has written no checkpoint.
+/// Without `latest` (a kill between a checkpoint's rename and its link, or a copy that left out
+/// symlinks) it is the newest checkpoint: each is complete before it gets its name. A `latest`
+/// that points at no checkpoint is an error naming the way on: resuming must never start the run
+/// over and drop its logs.
+pub fn latest_checkpoint(run: &Path) -> Result<Option<PathBuf>> {
     let latest = checkpoints_dir(run).join("latest");
-    fs::canonicalize(&latest).ok().filter(|p| p.join(MODEL_FILE).exists())
+    let newest = step_checkpoints(run).pop();
+    if fs::symlink_metadata(&latest).is_err() {
+        return Ok(newest.map(|(_, name)| {
+            eprintln!("note: {} has no {}; resuming from its newest checkpoint, {name}", run.display(), latest.display());
+            checkpoints_dir(run).join(name)
+        }));
+    }
+    match fs::canonicalize(&latest) {
+        Ok(dir) if dir.join(MODEL_FILE).exists() => Ok(Some(dir)),
+        _ => {
+            let target = fs::read_link(&latest).map(|t| t.display().to_string()).unwrap_or_default();
+            let way_on = match newest {
+                Some((_, name)) => format!("resume a checkpoint by name: train --resume {} --checkpoint {name}", run.display()),
+                None => "the run has no checkpoint to go on from".to_string(),
+            };
+            bail!("{} points at {target}, which is no checkpoint (it has no {MODEL_FILE}); {way_on}", latest.display())
+        }
+    }
 }
 
 #[cfg(test)]
@@ -174,9 +195,9 @@ mod tests {
         let run = tempfile::tempdir().unwrap();
         let replay = |f: &mut File| -> Result<()> { Ok(f.write_all(b"replay")?) };
         let first = save_checkpoint(run.path(), 10, b"m1", b"s1", Some(&replay)).unwrap();
-        assert_eq!(latest_checkpoint(run.path()).unwrap(), first.canonicalize().unwrap());
+        assert_eq!(latest_checkpoint(run.path()).unwrap().unwrap(), first.canonicalize().unwrap());
         let second = save_checkpoint(run.path(), 20, b"m2", b"s2", Some(&replay)).unwrap();
-        assert_eq!(latest_checkpoint(run.path()).unwrap(), second.canonicalize().unwrap());
+        assert_eq!(latest_checkpoint(run.path()).unwrap().unwrap(), second.canonicalize().unwrap());
         assert_eq!(fs::read(second.join(MODEL_FILE)).unwrap(), b"m2");
         assert!(first.join(MODEL_FILE).exists() && !first.join(REPLAY_FILE).exists());
         assert!(second.join(REPLAY_FILE).exists());

@@ -142,7 +142,7 @@ impl Run {
                 bail!("{} already holds a run: resume it with --resume {0}, or choose another --out", dir.display())
             }
             Start::New => None,
-            Start::Resume { checkpoint: None } => persist::latest_checkpoint(dir),
+            Start::Resume { checkpoint: None } => persist::latest_checkpoint(dir)?,
             Start::Resume { checkpoint: Some(name) } => Some(persist::named_checkpoint(dir, name)?),
         };
         let seed = config.seed;

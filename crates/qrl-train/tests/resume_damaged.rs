@@ -176,7 +176,8 @@ fn a_state_cut_at_every_byte_of_its_header_and_then_some_is_unreadable() {
 fn every_metadata_field_out_of_range_is_named() {
     let (breakout, _) = runs();
     let bytes = state_bytes(breakout);
-    let cases: Vec<(&str, Box<dyn Fn(&mut serde_json::Value)>, &str)> = vec![
+    type Edit = Box<dyn Fn(&mut serde_json::Value)>;
+    let cases: Vec<(&str, Edit, &str)> = vec![
         ("step", Box::new(|m| m["counters"]["step"] = 600.into()), "counters.step is 600, but the checkpoint's weights are at step 1200"),
         ("updates", Box::new(|m| m["counters"]["updates"] = 1201.into()), "counters.updates is 1201, more than the steps taken (1200)"),
         ("episodes", Box::new(|m| m["counters"]["episodes"] = 5000.into()), "counters.episodes is 5000, more than the steps taken (1200)"),
@@ -308,6 +309,15 @@ fn train_resume_refuses_each_damaged_state_with_exit_2_and_writes_nothing() {
     refused(&reward, &["frame 1 of the saved replay memory has reward NaN", move_away]);
     let done = damaged_copy(breakout, "done-2", |c| edit_replay(c, |b, [_, _, flags]| b[flags + 1] = 2));
     refused(&done, &["frame 1 of the saved replay memory begins an episode, yet", move_away]);
+
+    // A `latest` that points at no checkpoint; no `latest` at all (the newest checkpoint is taken).
+    let dangling = damaged_copy(breakout, "dangling", |c| std::fs::remove_file(c.join("model.safetensors")).unwrap());
+    refused(&dangling, &["checkpoints/latest points at step-00001200, which is no checkpoint", "--checkpoint step-00000600"]);
+    let unlinked = damaged_copy(breakout, "unlinked", |c| std::fs::remove_file(c.with_file_name("latest")).unwrap());
+    let out = train(&["--resume", unlinked.to_str().unwrap(), "--quiet", "--steps", "1300"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && stderr.contains("resuming from its newest checkpoint, step-00001200"), "{stderr}");
+    assert!(stderr.contains("resuming") && stderr.contains("at step 1200 of 1300"), "{stderr}");
 
     // The way out the message names works: the checkpoint before goes on (without a memory).
     let out = train(&["--resume", short_screen.to_str().unwrap(), "--checkpoint", "step-00000600", "--quiet", "--steps", "1300"]);
