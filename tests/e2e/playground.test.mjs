@@ -231,7 +231,7 @@ test("a checkpoint and a recording dropped together replace the pair", async () 
   await page.waitForFunction(() => document.getElementById("status").textContent.startsWith("pong"));
 });
 
-test("the page raised no uncaught errors, and looks right", async () => {
+test("the page raised no uncaught errors (a screenshot of it is left in target/e2e)", async () => {
   await mkdir(OUT, { recursive: true });
   await page.screenshot({ path: join(OUT, "playground.png"), fullPage: true });
   assert.deepEqual(pageErrors, []);

@@ -96,6 +96,7 @@ pub struct Circuit {
 #[derive(Debug, Default, Clone)]
 pub struct Workspace {
     forward_of: Option<(Vec<f64>, Vec<f64>, usize)>,
+    simulations: u64,
     psi_re: Vec<f64>,
     psi_im: Vec<f64>,
     lambda_re: Vec<f64>,
@@ -103,6 +104,13 @@ pub struct Workspace {
     cos: Vec<f64>,
     sin: Vec<f64>,
     grad: Vec<f64>,
+}
+
+impl Workspace {
+    /// How many times the circuit has been run forward in this workspace.
+    pub fn simulations(&self) -> u64 {
+        self.simulations
+    }
 }
 
 impl Circuit {
@@ -361,6 +369,7 @@ impl Circuit {
         x.clear();
         x.extend_from_slice(inputs);
         ws.forward_of = Some((t, x, batch));
+        ws.simulations += 1;
         let size = self.dim() * batch;
         for v in [&mut ws.psi_re, &mut ws.psi_im] {
             v.clear();

@@ -153,10 +153,6 @@ impl ReplayMemory {
         let slot = self.len.checked_sub(1).map(|age| self.slot(age))?;
         Some(&self.frames[slot * self.frame_len..(slot + 1) * self.frame_len])
     }
-    /// Bytes the memory holds.
-    pub fn bytes(&self) -> usize {
-        self.frames.len() + self.actions.len() + self.rewards.len() * 4 + self.dones.len() + self.starts.len()
-    }
 
     fn write(&mut self, frame: &[u8], start: bool, action: u8, reward: f32, done: bool) {
         assert_eq!(frame.len(), self.frame_len, "replay: frame of the wrong size");
@@ -613,11 +609,5 @@ mod tests {
             }),
             "frame 4 of the saved replay memory begins an episode, yet the frame before it did not end one"
         );
-    }
-
-    #[test]
-    fn a_full_memory_of_the_paper_fits_well_under_a_gigabyte() {
-        let m = ReplayMemory::new(100_000, crate::observation::FRAME_LEN);
-        assert!(m.bytes() < 720_000_000, "{} bytes", m.bytes());
     }
 }

@@ -245,8 +245,12 @@ fn backward_after_forward_reuses_its_states_only_when_the_arguments_match() {
     let mut out = vec![0.0; batch * 4];
     let mut ws = Workspace::default();
     circuit.forward(&mut ws, &theta, &inputs, batch, &mut out).unwrap();
+    assert_eq!(ws.simulations(), 1);
     assert_eq!(vjp(&mut ws), fresh, "after a forward on the same arguments");
+    assert_eq!(ws.simulations(), 1, "the backward pass reuses the forward pass's states");
     circuit.forward(&mut ws, &theta, &other_inputs, batch, &mut out).unwrap();
     assert_eq!(vjp(&mut ws), fresh, "after a forward on other inputs");
+    assert_eq!(ws.simulations(), 3, "other inputs: the backward pass simulates its own");
     assert_eq!(vjp(&mut ws), fresh, "after a backward");
+    assert_eq!(ws.simulations(), 4, "a backward pass walks the states back, so the next one simulates again");
 }

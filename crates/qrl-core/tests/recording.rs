@@ -32,10 +32,15 @@ fn a_recording_cut_at_every_byte_is_an_error_not_a_panic() {
 fn bit_flips_and_foreign_or_future_files_are_named() {
     let bytes = seed("breakout-1-step.bin");
     let header_len = u32::from_le_bytes(bytes[8..12].try_into().unwrap()) as usize;
+    let original = Recording::parse(&bytes).unwrap().info;
     for at in 0..12 + header_len {
         let mut flipped = bytes.clone();
         flipped[at] ^= 0x20;
-        let _ = Recording::parse(&flipped); // must return, whatever it says
+        // An error, or a header that says something else (a letter's case in a name): never the
+        // same recording read from other bytes.
+        if let Ok(parsed) = Recording::parse(&flipped) {
+            assert_ne!(parsed.info, original, "the flip of byte {at} went unnoticed");
+        }
     }
     let mut magic = bytes.clone();
     magic[0] = b'X';
