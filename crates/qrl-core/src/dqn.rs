@@ -419,6 +419,14 @@ impl Learner {
         self.target.copy_weights_from(&self.online);
     }
 
+    /// Floating-point operations of the matrix products of one update on `batch` samples: the
+    /// target's and the online network's forward passes, the weight gradients (each the size of
+    /// its forward product) and the input gradients of every layer but the first.
+    pub fn update_flops(&self, batch: usize) -> u64 {
+        let (forward, first) = self.online.forward_product_flops();
+        batch as u64 * (4 * forward - first)
+    }
+
     /// One DQN update on `batch`. A non-finite loss or weight is an error and leaves the caller
     /// to keep its last good checkpoint.
     pub fn update(&mut self, batch: &Batch) -> Result<UpdateStats, TrainError> {
@@ -463,6 +471,23 @@ mod tests {
         assert!((schedule.at(20_000 + 125_000) - 0.505).abs() < 1e-12);
         assert!((schedule.at(270_000) - 0.01).abs() < 1e-12);
         assert!((schedule.at(1_000_000) - 0.01).abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_update_of_the_hybrid_baseline_at_batch_64_is_3_57_gflop_of_products() {
+        let learner = Learner::from_config(
+            ModelConfig::hybrid(4, 4, 3),
+            0,
+            UpdateConfig { gamma: 0.99, reward_scale: 1.0, learning_rates: LearningRates::uniform(2.5e-4), adam: AdamConfig::default() },
+        )
+        .unwrap();
+        // Per sample, output positions x weights: conv1 20x20 x 8x8x4x32, conv2 9x9 x 4x4x32x64,
+        // conv3 7x7 x 3x3x64x64, pre 3136x16, post 4x3; two operations each.
+        let conv1 = 400 * 8 * 8 * 4 * 32;
+        let forward = 2 * (conv1 + 81 * 4 * 4 * 32 * 64 + 49 * 3 * 3 * 64 * 64 + 3136 * 16 + 4 * 3);
+        assert_eq!(learner.online.forward_product_flops(), (forward, 2 * conv1));
+        assert_eq!(learner.update_flops(64), 64 * (4 * forward - 2 * conv1));
+        assert_eq!((learner.update_flops(64) as f64 / 1e7).round(), 357.0, "3.57 GFLOP");
     }
 
     #[test]

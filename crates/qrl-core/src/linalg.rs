@@ -78,6 +78,26 @@ pub fn kernel_for(m: usize, k: usize, n: usize, b_transposed: bool) -> &'static 
     "matrixmultiply"
 }
 
+/// The vector unit the kernel runs on, "avx512" or "avx2", or None where there is no kernel.
+pub fn vector_unit() -> Option<&'static str> {
+    #[cfg(vector_kernel)]
+    return Some(simd::UNIT);
+    #[cfg(not(vector_kernel))]
+    None
+}
+
+/// Runs the FP32 peak probe (`simd::fma_probe`) for `rounds` on the calling thread and returns its
+/// floating-point operations and its result, or None where there is no vector kernel.
+pub fn fma_probe(rounds: usize) -> Option<(u64, f32)> {
+    #[cfg(vector_kernel)]
+    return Some((simd::probe_flops(rounds), simd::fma_probe(rounds)));
+    #[cfg(not(vector_kernel))]
+    {
+        let _ = rounds;
+        None
+    }
+}
+
 /// The same product on matrixmultiply alone, whatever the processor (`train bench gemm` compares).
 pub fn gemm_matrixmultiply(alpha: f32, a: Operand, b: Operand, beta: f32, c: &mut [f32]) {
     let ((m, k), (k2, n)) = (a.shape(), b.shape());
@@ -184,6 +204,40 @@ pub mod simd {
     vector_ops!(__m512, 16, _mm512_setzero_ps, _mm512_set1_ps, _mm512_loadu_ps, _mm512_storeu_ps, _mm512_fmadd_ps, _mm512_mul_ps);
     #[cfg(not(target_feature = "avx512f"))]
     vector_ops!(__m256, 8, _mm256_setzero_ps, _mm256_set1_ps, _mm256_loadu_ps, _mm256_storeu_ps, _mm256_fmadd_ps, _mm256_mul_ps);
+
+    /// Independent chains of fused multiply-adds in [`fma_probe`]: enough to keep both FMA units
+    /// busy through their latency (2 units x 4-5 cycles), as many as the registers hold.
+    const PROBE_CHAINS: usize = if cfg!(target_feature = "avx512f") { 24 } else { 12 };
+
+    /// Floating-point operations of one [`fma_probe`] of `rounds`.
+    pub fn probe_flops(rounds: usize) -> u64 {
+        (2 * V::LANES * PROBE_CHAINS * rounds) as u64
+    }
+
+    /// The processor's FP32 peak on this core, as a product at its best could reach it: `rounds`
+    /// rounds of a fused multiply-add on every chain, from registers alone. Returns the chains'
+    /// sum, so that the work cannot be optimised away.
+    pub fn fma_probe(rounds: usize) -> f32 {
+        // SAFETY: the vector unit of V exists wherever this module is compiled (`cfg(vector_kernel)`),
+        // and the store writes LANES floats into a buffer of LANES.
+        unsafe {
+            let (scale, shift) = (V::splat(0.999_999), V::splat(1e-7));
+            let mut chains = [V::splat(1.0); PROBE_CHAINS];
+            for _ in 0..rounds {
+                for chain in &mut chains {
+                    *chain = chain.mul_add(scale, shift);
+                }
+            }
+            let mut lanes = [0f32; 16];
+            chains
+                .iter()
+                .map(|chain| {
+                    chain.store(lanes.as_mut_ptr());
+                    lanes[..V::LANES].iter().sum::<f32>()
+                })
+                .sum()
+        }
+    }
 
     /// Register tiles, by output width: (vectors of columns, rows). AVX-512 has 32 registers, of
     /// which up to 28 accumulate; AVX2 has 16, of which 12 do; the rest hold a row of `b` and a

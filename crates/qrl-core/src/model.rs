@@ -390,6 +390,19 @@ impl QNetwork {
         [("conv1", &self.conv1), ("conv2", &self.conv2), ("conv3", &self.conv3)]
     }
 
+    /// Floating-point operations of one sample's matrix products in a forward pass (2 per
+    /// multiply-add; the circuit, which is no product, aside), and of those the first conv
+    /// layer's, which alone passes no gradient on to an input.
+    pub fn forward_product_flops(&self) -> (u64, u64) {
+        let convs = self.conv_layers();
+        let flops = |p: &Param| {
+            let positions = convs.iter().find(|(name, _)| p.name == format!("{name}.weight")).map_or(1, |(_, c)| c.out_h * c.out_w);
+            2 * (positions * p.value.len()) as u64
+        };
+        let all = self.params().into_iter().filter(|p| p.name.ends_with(".weight")).map(flops).sum();
+        (all, flops(&self.conv1.weight))
+    }
+
     pub fn batch(&self) -> usize {
         self.batch
     }

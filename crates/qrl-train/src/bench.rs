@@ -7,6 +7,7 @@ use qrl_core::dqn::{Batch, Learner, UpdateConfig};
 use qrl_core::model::{ModelConfig, OBS_LEN};
 use qrl_core::optim::{AdamConfig, LearningRates};
 use qrl_core::rng::Rng;
+use qrl_core::{linalg, parallel};
 use serde_json::json;
 use std::time::{Duration, Instant};
 
@@ -18,6 +19,9 @@ pub struct BenchArgs {
 
 #[derive(Subcommand)]
 enum BenchWhat {
+    /// The processor's FP32 fused multiply-add peak in GFLOP/s, on one thread and on every thread
+    /// at once (a few hundred milliseconds), and whether it has AMX-BF16
+    Peak,
     /// Forward and forward+backward of the circuit for a batch of 64, at (n, L) = (4, 4) and (6, 6)
     Circuit,
     /// One DQN update (target forward on s', online forward and backward on s, Adam) at batch 32
@@ -34,6 +38,7 @@ enum BenchWhat {
 
 pub fn run(args: BenchArgs) -> Result<()> {
     match args.what {
+        BenchWhat::Peak => bench_peak(),
         BenchWhat::Circuit => bench_circuit(),
         BenchWhat::Model => bench_model(),
         BenchWhat::Env => bench_env(),
@@ -56,6 +61,49 @@ pub fn median_ms(mut f: impl FnMut()) -> f64 {
     }
     times.sort_by(f64::total_cmp);
     times[times.len() / 2]
+}
+
+/// The best GFLOP/s of the FMA probe on each of `threads` threads running at once for 150 ms,
+/// added up; None without a vector kernel. The best, not the median: a busy host only ever lowers
+/// a peak.
+pub fn fma_peak(threads: usize) -> Option<f64> {
+    const ROUNDS: usize = 20_000;
+    linalg::fma_probe(1)?;
+    let best = || {
+        let (mut best, start) = (0f64, Instant::now());
+        while start.elapsed() < Duration::from_millis(150) {
+            let t = Instant::now();
+            let (flops, sum) = linalg::fma_probe(ROUNDS).expect("checked above");
+            std::hint::black_box(sum);
+            best = best.max(flops as f64 / t.elapsed().as_secs_f64());
+        }
+        best
+    };
+    let rates: Vec<f64> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads).map(|_| s.spawn(best)).collect();
+        handles.into_iter().map(|h| h.join().expect("the probe does not panic")).collect()
+    });
+    Some(rates.iter().sum::<f64>() / 1e9)
+}
+
+/// Whether the processor has AMX-BF16, as Linux reports it.
+fn has_amx_bf16() -> bool {
+    std::fs::read_to_string("/proc/cpuinfo").is_ok_and(|info| info.split_whitespace().any(|flag| flag == "amx_bf16"))
+}
+
+fn bench_peak() -> Result<()> {
+    let unit = linalg::vector_unit();
+    for threads in [1, parallel::threads()] {
+        let gflops = fma_peak(threads).map(|g| (g * 10.0).round() / 10.0);
+        println!("{}", json!({"name": "peak_fp32_fma", "unit": unit, "threads": threads, "gflops": gflops}));
+    }
+    let amx = if has_amx_bf16() {
+        "the processor has AMX-BF16; the trainer has no AMX kernel to measure it with yet"
+    } else {
+        "the processor has no AMX-BF16 (no amx_bf16 in /proc/cpuinfo)"
+    };
+    println!("{}", json!({"name": "peak_amx_bf16", "gflops": null, "note": amx}));
+    Ok(())
 }
 
 fn bench_circuit() -> Result<()> {
@@ -105,6 +153,14 @@ fn bench_model() -> Result<()> {
         UpdateConfig { gamma: 0.99, reward_scale: 1.0, learning_rates: LearningRates::uniform(2.5e-4), adam: AdamConfig::default() };
     let models =
         [("q-baseline", ModelConfig::hybrid(4, 4, 3)), ("c-baseline", ModelConfig::classical(4, 4, 3)), ("mnih", ModelConfig::mnih(3))];
+    // Measured here, beside the updates, so that each row's share means something on a machine
+    // whose speed changes by the minute.
+    let threads = parallel::threads();
+    let peak = fma_peak(threads);
+    println!(
+        "{}",
+        json!({"name": "peak_fp32_fma", "unit": linalg::vector_unit(), "threads": threads, "gflops": peak.map(|g| (g * 10.0).round() / 10.0)})
+    );
     for (name, model) in models {
         let mut learner = Learner::from_config(model, 0, update.clone())?;
         for size in [32, 64] {
@@ -112,7 +168,16 @@ fn bench_model() -> Result<()> {
             let ms = median_ms(|| {
                 learner.update(&batch).unwrap();
             });
-            println!("{}", json!({"name": "train_step", "model": name, "batch": size, "ms": round_ms(ms)}));
+            let gflop = learner.update_flops(size) as f64 / 1e9;
+            let gflops = gflop / (ms / 1e3);
+            println!(
+                "{}",
+                json!({
+                    "name": "train_step", "model": name, "batch": size, "precision": "f32", "ms": round_ms(ms),
+                    "gflop": (gflop * 1e3).round() / 1e3, "gflops": gflops.round(),
+                    "share_of_peak": peak.map(|p| (gflops / p * 1e3).round() / 1e3),
+                })
+            );
         }
         let one = random_batch(&mut rng, 1);
         let ms = median_ms(|| {

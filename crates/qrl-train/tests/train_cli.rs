@@ -580,3 +580,19 @@ fn a_conv_stack_that_died_is_reported_once_and_the_run_goes_on() {
     assert!(active.iter().all(|&(step, share)| (step <= 600) == (share > 0.0)), "features_active in train.csv: {active:?}");
     assert_eq!(active.len(), 6, "one row every 200 steps once updates begin at 300: {active:?}");
 }
+
+/// `train bench peak` measures the FP32 peak on one thread and on all, and says whether the
+/// processor has AMX-BF16 (its speed is a benchmark's figure, not a test's: only the form is checked).
+#[test]
+fn bench_peak_prints_the_fp32_peak_per_thread_count_and_the_amx_answer() {
+    let rows: Vec<serde_json::Value> = ok(train(&["bench", "peak"])).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let fp32: Vec<&serde_json::Value> = rows.iter().filter(|r| r["name"] == "peak_fp32_fma").collect();
+    assert_eq!(fp32.len(), 2, "{rows:?}");
+    assert_eq!(fp32[0]["threads"], 1);
+    for row in &fp32 {
+        // A processor without AVX2 and FMA has no vector kernel, and then no probe.
+        assert!(row["gflops"].is_null() || row["gflops"].as_f64().unwrap() > 0.0, "{row}");
+    }
+    let amx = rows.iter().find(|r| r["name"] == "peak_amx_bf16").expect("an AMX row");
+    assert!(amx["note"].as_str().unwrap().contains("AMX-BF16"), "{amx}");
+}
