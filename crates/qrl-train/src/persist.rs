@@ -145,6 +145,11 @@ fn step_checkpoints(run: &Path) -> Vec<(u64, String)> {
     found
 }
 
+/// The command that resumes `run` from its checkpoint `name`.
+fn resume_command(run: &Path, name: &str) -> String {
+    format!("train --resume {} --checkpoint {name}", run.display())
+}
+
 /// The error of a resume from `checkpoint` that failed with `error`, with the way on from the
 /// checkpoint before it, if there is one.
 pub fn resume_error(run: &Path, checkpoint: &Path, error: anyhow::Error) -> anyhow::Error {
@@ -152,7 +157,7 @@ pub fn resume_error(run: &Path, checkpoint: &Path, error: anyhow::Error) -> anyh
     let step = name.strip_prefix("step-").and_then(|s| s.parse::<u64>().ok()).unwrap_or(u64::MAX);
     let hint = match step_checkpoints(run).into_iter().rev().find(|&(s, _)| s < step) {
         Some((_, previous)) => {
-            format!("the checkpoint before it can be resumed instead: train --resume {} --checkpoint {previous}", run.display())
+            format!("the checkpoint before it can be resumed instead: {}", resume_command(run, &previous))
         }
         None => "the run has no earlier checkpoint to go on from".to_string(),
     };
@@ -178,7 +183,7 @@ pub fn latest_checkpoint(run: &Path) -> Result<Option<PathBuf>> {
         _ => {
             let target = fs::read_link(&latest).map(|t| t.display().to_string()).unwrap_or_default();
             let way_on = match newest {
-                Some((_, name)) => format!("resume a checkpoint by name: train --resume {} --checkpoint {name}", run.display()),
+                Some((_, name)) => format!("resume a checkpoint by name: {}", resume_command(run, &name)),
                 None => "the run has no checkpoint to go on from".to_string(),
             };
             bail!("{} points at {target}, which is no checkpoint (it has no {MODEL_FILE}); {way_on}", latest.display())
