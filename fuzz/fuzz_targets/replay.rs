@@ -3,7 +3,8 @@
 #![no_main]
 #![forbid(unsafe_code)]
 
-use qrl_core::dqn::{td_loss, td_targets, Batch, ReplayMemory};
+use qrl_core::dqn::{td_loss, td_targets, Batch};
+use qrl_core::replay::ReplayMemory;
 
 const ACTIONS: usize = 3;
 

@@ -7,7 +7,8 @@
 //! - [`circuit`]: the paper's parametrized quantum circuit, simulated exactly, with adjoint and
 //!   parameter-shift gradients;
 //! - [`layers`], [`model`]: the layers with their backward passes and the paper's three Q-networks;
-//! - [`optim`], [`dqn`]: Adam with per-group learning rates, the replay memory and the DQN update;
+//! - [`optim`], [`replay`], [`dqn`]: Adam with per-group learning rates, the replay memory and the DQN
+//!   update;
 //! - [`preprocess`]: Atari screens to 84x84 frames, bit-identical to the authors' OpenCV pipeline;
 //! - [`checkpoint`], [`recording`]: weights and their description, and recorded games, as bytes;
 //! - [`observation`], [`linalg`], [`parallel`], [`rng`], [`npy`], [`stats`]: frame stacks, matrix
@@ -30,5 +31,6 @@ pub mod optim;
 pub mod parallel;
 pub mod preprocess;
 pub mod recording;
+pub mod replay;
 pub mod rng;
 pub mod stats;

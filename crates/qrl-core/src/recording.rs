@@ -441,9 +441,9 @@ impl Recording {
     /// The recording's transitions as a replay memory (for fine-tuning on them). A terminal
     /// step's next frame is never looked at (its target does not bootstrap), so the memory
     /// stores the step's own frame in its place.
-    pub fn replay_memory(&self) -> crate::dqn::ReplayMemory {
+    pub fn replay_memory(&self) -> crate::replay::ReplayMemory {
         let mut pre = FramePreprocessor::default();
-        let mut memory = crate::dqn::ReplayMemory::new(self.steps() + self.info.episodes.len().max(1) + 1, FRAME_LEN);
+        let mut memory = crate::replay::ReplayMemory::new(self.steps() + self.info.episodes.len().max(1) + 1, FRAME_LEN);
         let mut frame = vec![0u8; FRAME_LEN];
         let mut next = vec![0u8; FRAME_LEN];
         for t in 0..self.steps() {

@@ -6,11 +6,12 @@
 
 #![forbid(unsafe_code)]
 
-use qrl_core::dqn::{Batch, Learner, ReplayMemory, UpdateConfig};
+use qrl_core::dqn::{Batch, Learner, UpdateConfig};
 use qrl_core::model::{QNetwork, OBS_LEN};
 use qrl_core::optim::{AdamConfig, LearningRates};
 use qrl_core::preprocess::{rgb, SCREEN_LEN};
 use qrl_core::recording::{FrameCache, Recording};
+use qrl_core::replay::ReplayMemory;
 use qrl_core::rng::Rng;
 use qrl_core::stats::BoxStats;
 use qrl_core::{checkpoint, circuit};
