@@ -18,3 +18,4 @@ pub mod plot_latent;
 pub mod record;
 pub mod run;
 pub mod state;
+pub mod tensorboard;

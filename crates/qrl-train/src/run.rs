@@ -10,9 +10,10 @@
 //! never stopped.
 
 use crate::config::TrainConfig;
-use crate::logs::{read_columns, truncate_after, Events, Table};
+use crate::logs::{read_columns, truncate_after, Table};
 use crate::persist::{self, MODEL_FILE, REPLAY_FILE, STATE_FILE};
 use crate::state::{Counters, Interval, RunState, StateLayout, RECENT_RETURNS};
+use crate::tensorboard::Events;
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use qrl_atari::AtariEnv;
