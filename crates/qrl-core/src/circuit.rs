@@ -5,8 +5,9 @@
 //! every qubit, x being the latent features of the layer before). A last variational block follows,
 //! and the outputs are the expectations <Z_i>. Rotations are R_P(a) = exp(-i a P / 2), as in cirq.
 //!
-//! [`Circuit::gates`] is the single description of the circuit: the simulator runs it, the text
-//! diagram draws it, the QASM export prints it and the browser draws it, so they cannot disagree.
+//! [`Circuit::gates`] is the single description of the circuit: the simulator runs it, and
+//! [`crate::diagram`] draws it as text, lays it out for the browser and prints it as QASM, so they
+//! cannot disagree.
 //!
 //! Gradients are exact, by the adjoint method: after the forward pass, the state |psi> and
 //! |lambda> = O|psi> (O = sum_i g_i Z_i for the upstream gradient g) are walked back through the
@@ -170,7 +171,7 @@ impl Circuit {
 
     /// Checks lengths and finiteness of one call's arguments, so that the simulation never
     /// indexes out of bounds and never silently spreads a NaN.
-    fn check(&self, theta: &[f64], inputs: &[f64], batch: usize) -> Result<(), CircuitError> {
+    pub(crate) fn check(&self, theta: &[f64], inputs: &[f64], batch: usize) -> Result<(), CircuitError> {
         check_values("theta", theta, self.num_theta())?;
         check_values("inputs", inputs, batch * self.num_inputs())
     }
@@ -559,134 +560,4 @@ fn pauli_overlap_im(
             Axis::Z => (0..batch).for_each(|s| grad[s] += lr0[s] * pi0[s] - li0[s] * pr0[s] - lr1[s] * pi1[s] + li1[s] * pr1[s]),
         }
     });
-}
-
-/// The circuit as text, laid out like the paper's figure: one row per qubit, gates in columns
-/// in the order they act. Angles are named (θ3, x5), not valued.
-pub fn draw(circuit: &Circuit) -> String {
-    let layout = layout(circuit);
-    let n = circuit.qubits();
-    let columns = layout.iter().map(|p| p.column + 1).max().unwrap_or(0);
-    // cells[row][column]: qubit rows are even, the wire gaps between them odd.
-    let mut cells = vec![vec![String::new(); columns]; 2 * n - 1];
-    for placed in &layout {
-        let (low, high) = placed.gate.span();
-        match placed.gate {
-            Gate::Rotation { axis, angle, qubit } => {
-                cells[2 * qubit][placed.column] = format!("R{}({})", axis_name(axis), angle_name(angle));
-            }
-            Gate::Cz { .. } => {
-                // The row number decides the glyph: an index range says so more plainly than
-                // clippy's enumerate-take-skip.
-                #[allow(clippy::needless_range_loop)]
-                for row in 2 * low..=2 * high {
-                    cells[row][placed.column] = if row == 2 * low || row == 2 * high {
-                        "●"
-                    } else if row % 2 == 0 {
-                        "┼"
-                    } else {
-                        "│"
-                    }
-                    .into();
-                }
-            }
-        }
-    }
-    let widths: Vec<usize> = (0..columns).map(|c| cells.iter().map(|row| row[c].chars().count()).max().unwrap_or(0)).collect();
-    let label_width = format!("q{}", n - 1).len();
-    let mut text = String::new();
-    for (r, row) in cells.iter().enumerate() {
-        let wire = r % 2 == 0;
-        let (fill, label) = if wire { ('─', format!("q{}", r / 2)) } else { (' ', String::new()) };
-        text.push_str(&format!("{label:<label_width$} {}", if wire { "|0>─" } else { "    " }));
-        for (cell, &w) in row.iter().zip(&widths) {
-            let pad = w - cell.chars().count();
-            let left = pad / 2;
-            text.extend(std::iter::repeat_n(fill, left));
-            text.push_str(cell);
-            text.extend(std::iter::repeat_n(fill, pad - left));
-            text.push(fill);
-        }
-        if wire {
-            text.push_str("─ ⟨Z⟩");
-        } else {
-            text.truncate(text.trim_end().len());
-        }
-        text.push('\n');
-    }
-    text
-}
-
-/// A gate with the diagram column it is drawn in.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Placed {
-    pub column: usize,
-    #[serde(flatten)]
-    pub gate: Gate,
-}
-
-/// Places every gate in the earliest column after the last gate on any qubit of its span, so
-/// gates that act at once share a column and the picture keeps the order of the simulation.
-pub fn layout(circuit: &Circuit) -> Vec<Placed> {
-    let mut next_free = vec![0usize; circuit.qubits()];
-    circuit
-        .gates()
-        .iter()
-        .map(|&gate| {
-            let (low, high) = gate.span();
-            let column = next_free[low..=high].iter().copied().max().unwrap_or(0);
-            next_free[low..=high].fill(column + 1);
-            Placed { column, gate }
-        })
-        .collect()
-}
-
-/// A real number as QASM 2.0's grammar wants it: shortest round-trip digits, always with a point.
-fn qasm_real(value: f64) -> String {
-    let text = format!("{value:?}");
-    match text.find('e') {
-        Some(e) if !text[..e].contains('.') => format!("{}.0{}", &text[..e], &text[e..]),
-        _ => text,
-    }
-}
-
-fn axis_name(axis: Axis) -> &'static str {
-    match axis {
-        Axis::X => "x",
-        Axis::Y => "y",
-        Axis::Z => "z",
-    }
-}
-
-fn angle_name(angle: Angle) -> String {
-    match angle {
-        Angle::Theta(j) => format!("θ{j}"),
-        Angle::Input(k) => format!("x{k}"),
-    }
-}
-
-/// An OpenQASM 2.0 program of the circuit with every angle bound, measuring every qubit.
-pub fn to_qasm(circuit: &Circuit, theta: &[f64], inputs: &[f64]) -> Result<String, CircuitError> {
-    circuit.check(theta, inputs, 1)?;
-    let n = circuit.qubits();
-    let mut text = format!(
-        "OPENQASM 2.0;\ninclude \"qelib1.inc\";\n// PQC of {n} qubits and {} layers\nqreg q[{n}];\ncreg c[{n}];\n",
-        circuit.layers()
-    );
-    for gate in circuit.gates() {
-        match *gate {
-            Gate::Rotation { axis, qubit, angle } => {
-                let value = match angle {
-                    Angle::Theta(j) => theta[j],
-                    Angle::Input(k) => inputs[k],
-                };
-                text.push_str(&format!("r{}({}) q[{qubit}];\n", axis_name(axis), qasm_real(value)));
-            }
-            Gate::Cz { control, target } => text.push_str(&format!("cz q[{control}],q[{target}];\n")),
-        }
-    }
-    for q in 0..n {
-        text.push_str(&format!("measure q[{q}] -> c[{q}];\n"));
-    }
-    Ok(text)
 }

@@ -4,8 +4,8 @@
 //!
 //! It reads and writes bytes, never files, and knows no emulator and no browser.
 //!
-//! - [`circuit`]: the paper's parametrized quantum circuit, simulated exactly, with adjoint and
-//!   parameter-shift gradients;
+//! - [`circuit`], [`diagram`]: the paper's parametrized quantum circuit, simulated exactly, with adjoint
+//!   and parameter-shift gradients, and drawn as text, as the page's layout and as QASM;
 //! - [`layers`], [`model`]: the layers with their backward passes and the paper's three Q-networks;
 //! - [`optim`], [`replay`], [`dqn`]: Adam with per-group learning rates, the replay memory and the DQN
 //!   update;
@@ -20,6 +20,7 @@
 
 pub mod checkpoint;
 pub mod circuit;
+pub mod diagram;
 pub mod dqn;
 pub mod layers;
 #[allow(unsafe_code)]

@@ -1,7 +1,8 @@
 //! The circuit against cirq (tests/data/pqc), against its own parameter-shift gradients, and
 //! against hand-computed states.
 
-use qrl_core::circuit::{draw, to_qasm, Circuit, CircuitError, Workspace};
+use qrl_core::circuit::{Circuit, CircuitError, Workspace};
+use qrl_core::diagram::{draw, to_qasm};
 use qrl_core::rng::Rng;
 use serde::Deserialize;
 use std::f64::consts::{FRAC_PI_2, PI};

@@ -2,7 +2,8 @@
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use qrl_core::circuit::{draw, to_qasm, Circuit};
+use qrl_core::circuit::Circuit;
+use qrl_core::diagram::{draw, to_qasm};
 use serde::Deserialize;
 use std::io::Read;
 

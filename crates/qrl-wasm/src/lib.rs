@@ -14,7 +14,7 @@ use qrl_core::recording::{FrameCache, Recording};
 use qrl_core::replay::ReplayMemory;
 use qrl_core::rng::Rng;
 use qrl_core::stats::BoxStats;
-use qrl_core::{checkpoint, circuit};
+use qrl_core::{checkpoint, circuit, diagram};
 use serde::{Deserialize, Serialize};
 use wasm_bindgen::prelude::*;
 
@@ -70,12 +70,12 @@ impl Circuit {
     /// Every gate in the order the simulation applies it, with the diagram column to draw it in:
     /// `{column, gate: "rotation", axis, qubit, angle: {source, index}}` or `{column, gate: "cz", control, target}`.
     pub fn layout(&self) -> Result<JsValue, JsError> {
-        to_js(&circuit::layout(&self.inner))
+        to_js(&diagram::layout(&self.inner))
     }
 
     /// The text diagram `train circuit draw` prints.
     pub fn diagram(&self) -> String {
-        circuit::draw(&self.inner)
+        diagram::draw(&self.inner)
     }
 }
 
