@@ -4,6 +4,6 @@
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
     if let Ok((mut net, _)) = qrl_core::checkpoint::load(data) {
         // A loaded model must also run.
-        let _ = net.forward(&vec![0u8; qrl_core::model::OBS_LEN], 1);
+        let _ = net.forward(&vec![0u8; qrl_core::observation::OBS_LEN], 1);
     }
 });

@@ -253,7 +253,7 @@ impl AtariEnv {
             preprocessor: FramePreprocessor::default(),
             previous_screen: vec![0; SCREEN_LEN],
             screen: vec![0; SCREEN_LEN],
-            frame: vec![0; 84 * 84],
+            frame: vec![0; FRAME_LEN],
             lives: 0,
             fresh: true,
             recorded: None,

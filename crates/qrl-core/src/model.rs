@@ -16,13 +16,10 @@ use crate::circuit::{Circuit, CircuitError};
 use crate::layers::{
     relu_backward, relu_forward, tanh_pi_backward, tanh_pi_forward, CircuitGradient, Conv2d, ConvInput, Linear, Param, PqcLayer,
 };
+use crate::observation::{FRAME_SIDE, OBS_LEN, STACK};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 
-/// Observation geometry: `[84, 84, 4]` bytes, frames stacked on the last axis, newest last.
-pub const OBS_SIDE: usize = 84;
-pub const OBS_FRAMES: usize = 4;
-pub const OBS_LEN: usize = OBS_SIDE * OBS_SIDE * OBS_FRAMES;
 /// Width of the classical models' hidden layer.
 pub const HIDDEN: usize = 512;
 
@@ -183,7 +180,7 @@ impl QNetwork {
     pub fn new(config: ModelConfig, seed: u64) -> Result<Self, ModelError> {
         config.validate()?;
         let rng = &mut Rng::stream(seed, "weights");
-        let conv1 = Conv2d::new("conv1", (OBS_SIDE, OBS_SIDE, OBS_FRAMES), 32, 8, 4, rng);
+        let conv1 = Conv2d::new("conv1", (FRAME_SIDE, FRAME_SIDE, STACK), 32, 8, 4, rng);
         let conv2 = Conv2d::new("conv2", (conv1.out_h, conv1.out_w, 32), 64, 4, 2, rng);
         let conv3 = Conv2d::new("conv3", (conv2.out_h, conv2.out_w, 64), 64, 3, 1, rng);
         let flat = conv3.output_len();

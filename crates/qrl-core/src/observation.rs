@@ -1,9 +1,14 @@
 //! The agent's observation: the last 4 preprocessed 84x84 frames, stacked on the last axis
 //! (`[84, 84, 4]`, newest last), as the authors' TF-Agents pipeline hands it to the network.
 
+/// Side of a preprocessed frame: the screen area-resized to 84x84.
+pub const FRAME_SIDE: usize = 84;
 /// Bytes of one preprocessed frame.
-pub const FRAME_LEN: usize = 84 * 84;
+pub const FRAME_LEN: usize = FRAME_SIDE * FRAME_SIDE;
+/// Frames in an observation.
 pub const STACK: usize = 4;
+/// Bytes of one observation, `[84, 84, 4]`: frames stacked on the last axis, newest last.
+pub const OBS_LEN: usize = FRAME_LEN * STACK;
 
 /// Writes `frames` (oldest first, each `frame_len` bytes) interleaved as `[pixel][frame]`.
 pub fn interleave(frames: [&[u8]; STACK], out: &mut [u8]) {

@@ -5,10 +5,11 @@
 //! The resize reproduces OpenCV bit for bit: the same area tables, float32 weights and sums, and
 //! the same accumulation order (see `tests/data/preprocess/inter_area_reference.py`).
 
+use crate::observation::{FRAME_LEN, FRAME_SIDE};
+
 pub const SCREEN_HEIGHT: usize = 210;
 pub const SCREEN_WIDTH: usize = 160;
 pub const SCREEN_LEN: usize = SCREEN_HEIGHT * SCREEN_WIDTH;
-pub const OBS_SIDE: usize = 84;
 
 /// ALE 0.6's NTSC palette (src/common/Palettes.hpp): for each even palette index 2k, its colour as
 /// 0xRRGGBB and the grey level `getScreenGrayscale` gives it (the table's odd entry).
@@ -103,10 +104,10 @@ pub struct AreaResize {
 impl Default for AreaResize {
     fn default() -> Self {
         Self {
-            x_table: area_table(SCREEN_WIDTH, OBS_SIDE),
-            y_table: area_table(SCREEN_HEIGHT, OBS_SIDE),
-            row: vec![0.0; OBS_SIDE],
-            sum: vec![0.0; OBS_SIDE],
+            x_table: area_table(SCREEN_WIDTH, FRAME_SIDE),
+            y_table: area_table(SCREEN_HEIGHT, FRAME_SIDE),
+            row: vec![0.0; FRAME_SIDE],
+            sum: vec![0.0; FRAME_SIDE],
         }
     }
 }
@@ -114,9 +115,9 @@ impl Default for AreaResize {
 impl AreaResize {
     pub fn resize(&mut self, src: &[u8], out: &mut [u8]) {
         assert_eq!(src.len(), SCREEN_LEN, "resize takes a 210x160 screen");
-        assert_eq!(out.len(), OBS_SIDE * OBS_SIDE, "resize writes an 84x84 frame");
+        assert_eq!(out.len(), FRAME_LEN, "resize writes an 84x84 frame");
         let emit = |sum: &[f32], out: &mut [u8], dy: usize| {
-            for (o, &v) in out[dy * OBS_SIDE..(dy + 1) * OBS_SIDE].iter_mut().zip(sum) {
+            for (o, &v) in out[dy * FRAME_SIDE..(dy + 1) * FRAME_SIDE].iter_mut().zip(sum) {
                 *o = v.round_ties_even().clamp(0.0, 255.0) as u8;
             }
         };

@@ -1,8 +1,9 @@
 //! Checkpoints round-trip exactly, and every kind of bad file is a named error, never a panic.
 
 use qrl_core::checkpoint::{load, load_expecting, read_info, save, CheckpointError, CheckpointInfo};
-use qrl_core::model::{ModelConfig, QNetwork, OBS_LEN};
+use qrl_core::model::{ModelConfig, QNetwork};
 use qrl_core::observation::Preprocessing;
+use qrl_core::observation::OBS_LEN;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::HashMap;
 

@@ -5,7 +5,8 @@ use qrl_core::circuit::Circuit;
 use qrl_core::layers::{
     relu_backward, relu_forward, tanh_pi_backward, tanh_pi_forward, CircuitGradient, Conv2d, ConvInput, Linear, PqcLayer,
 };
-use qrl_core::model::{LatentActivation, ModelConfig, ModelError, QNetwork, OBS_LEN};
+use qrl_core::model::{LatentActivation, ModelConfig, ModelError, QNetwork};
+use qrl_core::observation::OBS_LEN;
 use qrl_core::rng::Rng;
 
 fn normals(rng: &mut Rng, n: usize) -> Vec<f32> {

@@ -1,7 +1,8 @@
 //! The DQN update end to end on hand-made transitions whose right answer is known.
 
 use qrl_core::dqn::{Batch, Learner, TrainError, UpdateConfig};
-use qrl_core::model::{ModelConfig, OBS_LEN};
+use qrl_core::model::ModelConfig;
+use qrl_core::observation::OBS_LEN;
 use qrl_core::optim::{AdamConfig, LearningRates};
 use qrl_core::rng::Rng;
 

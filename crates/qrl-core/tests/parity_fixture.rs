@@ -5,8 +5,9 @@
 //! `QRL_WRITE_FIXTURES=1 cargo test --release -p qrl-core --test parity_fixture` rewrites them.
 
 use qrl_core::checkpoint::{load, save, CheckpointInfo};
-use qrl_core::model::{ModelConfig, QNetwork, OBS_LEN};
+use qrl_core::model::{ModelConfig, QNetwork};
 use qrl_core::observation::Preprocessing;
+use qrl_core::observation::OBS_LEN;
 use serde_json::{json, Value};
 
 const DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/fixtures");

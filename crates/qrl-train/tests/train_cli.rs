@@ -336,7 +336,7 @@ fn a_recording_replays_the_observations_and_q_values_of_the_game() {
     assert!(recording.frame_count() > 4 * recording.steps(), "every emulator frame, FIRE steps too");
     let (mut net, _) = qrl_core::checkpoint::load(&std::fs::read(&checkpoint).unwrap()).unwrap();
     let mut cache = qrl_core::recording::FrameCache::default();
-    let mut obs = vec![0u8; qrl_core::model::OBS_LEN];
+    let mut obs = vec![0u8; qrl_core::observation::OBS_LEN];
     for t in 0..recording.steps() {
         recording.observation(t, &mut cache, &mut obs);
         let q = net.forward(&obs, 1).unwrap();

@@ -7,7 +7,8 @@
 #![forbid(unsafe_code)]
 
 use qrl_core::dqn::{Batch, Learner, UpdateConfig};
-use qrl_core::model::{QNetwork, OBS_LEN};
+use qrl_core::model::QNetwork;
+use qrl_core::observation::OBS_LEN;
 use qrl_core::optim::{AdamConfig, LearningRates};
 use qrl_core::preprocess::{rgb, SCREEN_LEN};
 use qrl_core::recording::{FrameCache, Recording};
