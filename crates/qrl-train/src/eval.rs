@@ -59,6 +59,17 @@ pub fn explore(rng: &mut Rng, epsilon: f64) -> Option<usize> {
     (rng.uniform() < epsilon).then(|| rng.below(ACTIONS.len()))
 }
 
+/// The ε-greedy action of `net` on the stacked frames: [`explore`]'s random action, or else the
+/// greedy one, for which alone the network runs (`observation` is its scratch space). Training
+/// and evaluation act through it.
+pub fn act(net: &mut QNetwork, stack: &FrameStack, rng: &mut Rng, epsilon: f64, observation: &mut [u8]) -> Result<usize> {
+    if let Some(random) = explore(rng, epsilon) {
+        return Ok(random);
+    }
+    stack.observation(observation);
+    Ok(greedy(net.forward(observation, 1)?))
+}
+
 /// Refuses a count of 0, which would leave nothing to report or to replay.
 pub fn at_least_one(flag: &str, value: u64) -> Result<()> {
     if value == 0 {
@@ -109,13 +120,7 @@ fn play(net: &mut QNetwork, game: Game, args: &EvalArgs, bar: &ProgressBar, name
         let (mut total, mut steps) = (0.0f64, 0u64);
         // An episode is cut when it reaches the step limit without ending.
         let cut = loop {
-            let action = match explore(&mut rng, args.epsilon) {
-                Some(random) => random,
-                None => {
-                    stack.observation(&mut observation);
-                    greedy(net.forward(&observation, 1)?)
-                }
-            };
+            let action = act(net, &stack, &mut rng, args.epsilon, &mut observation)?;
             let step = env.step(action)?;
             stack.push(env.frame());
             total += step.reward as f64;

@@ -19,7 +19,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use qrl_atari::AtariEnv;
 use qrl_core::checkpoint::{self, CheckpointInfo};
 use qrl_core::dqn::{Batch, Learner};
-use qrl_core::model::{greedy, ModelKind, QNetwork};
+use qrl_core::model::{ModelKind, QNetwork};
 use qrl_core::observation::{FrameStack, FRAME_LEN, OBS_LEN};
 use qrl_core::replay::ReplayMemory;
 use qrl_core::rng::Rng;
@@ -218,12 +218,7 @@ impl Run {
 
     /// Epsilon-greedy on the online network.
     fn act(&mut self, epsilon: f64) -> Result<usize> {
-        if let Some(random) = crate::eval::explore(&mut self.explore, epsilon) {
-            return Ok(random);
-        }
-        self.stack.observation(&mut self.observation);
-        let q = self.learner.online.forward(&self.observation, 1)?;
-        Ok(greedy(q))
+        crate::eval::act(&mut self.learner.online, &self.stack, &mut self.explore, epsilon, &mut self.observation)
     }
 
     /// Trains until `total_steps`, or until [`crate::interrupt`] says a signal asked it to stop,
