@@ -117,6 +117,47 @@ enum Head {
     Mnih { hidden: Linear, post: Linear },
 }
 
+impl Head {
+    /// The head on conv features `[batch, 3136]`: its latent features (none for `mnih`), the
+    /// layer between (⟨Z⟩ or the hidden ReLUs) and the Q-values, into the given buffers.
+    fn forward(
+        &mut self,
+        features: &[f32],
+        batch: usize,
+        tanh: bool,
+        latent: &mut Vec<f32>,
+        middle: &mut Vec<f32>,
+        q: &mut Vec<f32>,
+    ) -> Result<(), ModelError> {
+        match self {
+            Head::Hybrid { pre, pqc, post } => {
+                pre.forward(features, batch, latent);
+                if tanh {
+                    tanh_pi_forward(latent);
+                }
+                pqc.forward(latent, batch, middle)?;
+                post.forward(middle, batch, q);
+            }
+            Head::Classical { pre, hidden, post } => {
+                pre.forward(features, batch, latent);
+                if tanh {
+                    tanh_pi_forward(latent);
+                }
+                hidden.forward(latent, batch, middle);
+                relu_forward(middle);
+                post.forward(middle, batch, q);
+            }
+            Head::Mnih { hidden, post } => {
+                latent.clear();
+                hidden.forward(features, batch, middle);
+                relu_forward(middle);
+                post.forward(middle, batch, q);
+            }
+        }
+        Ok(())
+    }
+}
+
 fn check_observations(observations: &[u8], batch: usize) -> Result<(), ModelError> {
     if observations.len() == batch * OBS_LEN {
         Ok(())
@@ -237,31 +278,7 @@ impl QNetwork {
         self.conv3.forward(ConvInput::Floats(&self.a2), batch, &mut self.a3);
         relu_forward(&mut self.a3);
         let tanh = self.config.latent_activation == LatentActivation::TanhPi;
-        match &mut self.head {
-            Head::Hybrid { pre, pqc, post } => {
-                pre.forward(&self.a3, batch, &mut self.latent);
-                if tanh {
-                    tanh_pi_forward(&mut self.latent);
-                }
-                pqc.forward(&self.latent, batch, &mut self.middle)?;
-                post.forward(&self.middle, batch, &mut self.q);
-            }
-            Head::Classical { pre, hidden, post } => {
-                pre.forward(&self.a3, batch, &mut self.latent);
-                if tanh {
-                    tanh_pi_forward(&mut self.latent);
-                }
-                hidden.forward(&self.latent, batch, &mut self.middle);
-                relu_forward(&mut self.middle);
-                post.forward(&self.middle, batch, &mut self.q);
-            }
-            Head::Mnih { hidden, post } => {
-                self.latent.clear();
-                hidden.forward(&self.a3, batch, &mut self.middle);
-                relu_forward(&mut self.middle);
-                post.forward(&self.middle, batch, &mut self.q);
-            }
-        }
+        self.head.forward(&self.a3, batch, tanh, &mut self.latent, &mut self.middle, &mut self.q)?;
         Ok(&self.q)
     }
 
@@ -275,30 +292,7 @@ impl QNetwork {
         }
         let tanh = self.config.latent_activation == LatentActivation::TanhPi;
         let (mut latent, mut middle, mut q) = (Vec::new(), Vec::new(), Vec::new());
-        match &mut self.head {
-            Head::Hybrid { pre, pqc, post } => {
-                pre.forward(features, batch, &mut latent);
-                if tanh {
-                    tanh_pi_forward(&mut latent);
-                }
-                pqc.forward(&latent, batch, &mut middle)?;
-                post.forward(&middle, batch, &mut q);
-            }
-            Head::Classical { pre, hidden, post } => {
-                pre.forward(features, batch, &mut latent);
-                if tanh {
-                    tanh_pi_forward(&mut latent);
-                }
-                hidden.forward(&latent, batch, &mut middle);
-                relu_forward(&mut middle);
-                post.forward(&middle, batch, &mut q);
-            }
-            Head::Mnih { hidden, post } => {
-                hidden.forward(features, batch, &mut middle);
-                relu_forward(&mut middle);
-                post.forward(&middle, batch, &mut q);
-            }
-        }
+        self.head.forward(features, batch, tanh, &mut latent, &mut middle, &mut q)?;
         Ok(q)
     }
 
