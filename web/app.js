@@ -1,14 +1,14 @@
 // The playground. JavaScript here fetches files, reads controls and draws; every number it shows
 // comes from the wasm module (the trainer's own Rust code): preprocessing, the network, the
 // circuit, fine-tuning (in finetune-worker.js).
-import init, { Circuit, FeatureMean, Model, Replay } from "./pkg/qrl_wasm.js";
+import init, { Circuit, FeatureMean, Model, Replay, learningRateGroups } from "./pkg/qrl_wasm.js";
 import { drawDiagram } from "./diagram.js";
 
 const GAMES = {
   pong: { checkpoint: "assets/pong.safetensors", recording: "assets/pong.qrlrec" },
   breakout: { checkpoint: "assets/breakout.safetensors", recording: "assets/breakout.qrlrec" },
 };
-const GROUPS = ["conv1", "conv2", "conv3", "pre", "pqc", "hidden", "post"];
+let GROUPS = []; // the trainer's learning-rate groups, from the wasm module once it is loaded
 const MAX_FILE_BYTES = 64 * 1024 * 1024;
 const MAX_UNPACKED_BYTES = 256 * 1024 * 1024;
 const mib = (bytes) => `${Math.ceil(bytes / 2 ** 20)} MiB`;
@@ -778,6 +778,7 @@ for (const d of Object.values(panels)) {
 
 async function main() {
   await init();
+  GROUPS = learningRateGroups();
   buildGroupControls();
   const { game, step } = restoreUrl();
   await loadGame(game, step);

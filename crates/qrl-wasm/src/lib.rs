@@ -24,6 +24,13 @@ fn to_js<T: serde::Serialize>(value: &T) -> Result<JsValue, JsError> {
 }
 
 /// The paper's parametrized quantum circuit of `qubits` qubits and `layers` layers.
+/// The learning-rate groups, in the trainer's order (`qrl_core::optim::GROUPS`): the fine-tune
+/// panel offers these.
+#[wasm_bindgen(js_name = learningRateGroups)]
+pub fn learning_rate_groups() -> Vec<String> {
+    qrl_core::optim::GROUPS.iter().map(|group| group.to_string()).collect()
+}
+
 #[wasm_bindgen]
 pub struct Circuit {
     inner: circuit::Circuit,
