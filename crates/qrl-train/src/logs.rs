@@ -4,10 +4,68 @@
 //! Rows are appended and flushed one by one, so a killed run loses no logged row; on resume the
 //! tables are cut back to the checkpoint's step, and the resumed run writes the rest again.
 
+use crate::tensorboard::Events;
 use anyhow::{Context, Result};
 use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
+
+/// `episodes.csv`'s columns, a row per episode.
+pub const EPISODE_COLUMNS: [&str; 8] = ["episode", "env_step", "return", "length", "epsilon", "mean_10", "mean_100", "wall_time"];
+/// `train.csv`'s columns, a row per logging interval.
+pub const TRAIN_COLUMNS: [&str; 11] = [
+    "env_step",
+    "updates",
+    "loss",
+    "mean_max_q",
+    "latent_mean",
+    "latent_min",
+    "latent_max",
+    "features_active",
+    "epsilon",
+    "steps_per_s",
+    "wall_time",
+];
+
+/// The tables and TensorBoard events of one session of a run.
+pub struct Logs {
+    pub episodes: Table,
+    pub train: Table,
+    /// None for a model without latent features (`mnih`).
+    pub latent: Option<Table>,
+    pub events: Events,
+}
+
+/// The tables of a run folder and the column of each that holds the environment step.
+const TABLES: [(&str, usize); 3] = [("episodes.csv", 1), ("train.csv", 0), ("latent.csv", 0)];
+
+/// `latent.csv`'s columns: the step, then one per latent feature.
+fn latent_columns(features: usize) -> Vec<String> {
+    std::iter::once("env_step".to_string()).chain((0..features).map(|i| format!("latent_{i}"))).collect()
+}
+
+impl Logs {
+    /// Opens the run folder's tables (creating or migrating them) and a new event file.
+    pub fn open(dir: &Path, resumed_at: Option<u64>, latent_features: usize) -> Result<Self> {
+        let latent = latent_columns(latent_features);
+        let latent: Vec<&str> = latent.iter().map(String::as_str).collect();
+        Ok(Self {
+            episodes: Table::open(&dir.join("episodes.csv"), &EPISODE_COLUMNS)?,
+            train: Table::open(&dir.join("train.csv"), &TRAIN_COLUMNS)?,
+            latent: (latent_features > 0).then(|| Table::open(&dir.join("latent.csv"), &latent)).transpose()?,
+            events: Events::create(&dir.join("tensorboard"), resumed_at)?,
+        })
+    }
+}
+
+/// Cuts every table of the run folder back to `step`; returns the rows each keeps, in the order of `TABLES`.
+pub fn truncate_tables(dir: &Path, step: u64) -> Result<[usize; TABLES.len()]> {
+    let mut kept = [0; TABLES.len()];
+    for (rows, (name, step_column)) in kept.iter_mut().zip(TABLES) {
+        *rows = truncate_after(&dir.join(name), step_column, step)?;
+    }
+    Ok(kept)
+}
 
 /// A CSV file whose first column is the environment step.
 #[derive(Debug)]

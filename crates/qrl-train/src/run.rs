@@ -10,10 +10,9 @@
 //! never stopped.
 
 use crate::config::TrainConfig;
-use crate::logs::{read_columns, truncate_after, Table};
+use crate::logs::{read_columns, truncate_tables, Logs};
 use crate::persist::{self, MODEL_FILE, REPLAY_FILE, STATE_FILE};
 use crate::state::{Counters, Interval, RunState, StateLayout, RECENT_RETURNS};
-use crate::tensorboard::Events;
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use qrl_atari::AtariEnv;
@@ -25,21 +24,6 @@ use qrl_core::replay::ReplayMemory;
 use qrl_core::rng::Rng;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-pub const EPISODE_COLUMNS: [&str; 8] = ["episode", "env_step", "return", "length", "epsilon", "mean_10", "mean_100", "wall_time"];
-pub const TRAIN_COLUMNS: [&str; 11] = [
-    "env_step",
-    "updates",
-    "loss",
-    "mean_max_q",
-    "latent_mean",
-    "latent_min",
-    "latent_max",
-    "features_active",
-    "epsilon",
-    "steps_per_s",
-    "wall_time",
-];
 
 /// How [`Run::train`] ended; either way with a checkpoint of the step it ended at.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -80,44 +64,6 @@ pub struct Run {
     warned_dead: bool,
     /// Held while the run lives: see [`persist::lock_run_folder`].
     _lock: std::fs::File,
-}
-
-struct Logs {
-    episodes: Table,
-    train: Table,
-    /// None for a model without latent features (`mnih`).
-    latent: Option<Table>,
-    events: Events,
-}
-
-/// The tables of a run folder and the column of each that holds the environment step.
-const TABLES: [(&str, usize); 3] = [("episodes.csv", 1), ("train.csv", 0), ("latent.csv", 0)];
-
-/// `latent.csv`'s columns: the step, then one per latent feature.
-fn latent_columns(features: usize) -> Vec<String> {
-    std::iter::once("env_step".to_string()).chain((0..features).map(|i| format!("latent_{i}"))).collect()
-}
-
-impl Logs {
-    fn open(dir: &Path, resumed_at: Option<u64>, latent_features: usize) -> Result<Self> {
-        let latent = latent_columns(latent_features);
-        let latent: Vec<&str> = latent.iter().map(String::as_str).collect();
-        Ok(Self {
-            episodes: Table::open(&dir.join("episodes.csv"), &EPISODE_COLUMNS)?,
-            train: Table::open(&dir.join("train.csv"), &TRAIN_COLUMNS)?,
-            latent: (latent_features > 0).then(|| Table::open(&dir.join("latent.csv"), &latent)).transpose()?,
-            events: Events::create(&dir.join("tensorboard"), resumed_at)?,
-        })
-    }
-}
-
-/// Cuts every table of the run folder back to `step`; returns the rows each keeps, in the order of `TABLES`.
-fn truncate_tables(dir: &Path, step: u64) -> Result<[usize; TABLES.len()]> {
-    let mut kept = [0; TABLES.len()];
-    for (rows, (name, step_column)) in kept.iter_mut().zip(TABLES) {
-        *rows = truncate_after(&dir.join(name), step_column, step)?;
-    }
-    Ok(kept)
 }
 
 /// Said once per session when a whole logging interval of updates saw no live conv feature: the

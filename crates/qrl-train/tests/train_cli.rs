@@ -571,7 +571,7 @@ fn a_conv_stack_that_died_is_reported_once_and_the_run_goes_on() {
     let warning = "warning: at env step 800, not one conv feature was above zero in the last 50 minibatches";
     assert!(stderr.contains(warning), "{stderr}");
     assert_eq!(stderr.matches("warning").count(), 1, "said once a session: {stderr}");
-    let column = qrl_train::run::TRAIN_COLUMNS.iter().position(|&c| c == "features_active").unwrap();
+    let column = qrl_train::logs::TRAIN_COLUMNS.iter().position(|&c| c == "features_active").unwrap();
     let active: Vec<(u64, f64)> = table(&run.join("train.csv"), &[])
         .iter()
         .filter(|r| !r[column].is_empty())
