@@ -154,6 +154,11 @@ impl Circuit {
     pub fn layers(&self) -> usize {
         self.layers
     }
+    /// The paper's initial angles: theta ~ N(0, (0.01 pi)^2).
+    pub fn initial_theta(&self, rng: &mut crate::rng::Rng) -> Vec<f64> {
+        let sigma = 0.01 * std::f64::consts::PI;
+        (0..self.num_theta()).map(|_| sigma * rng.normal()).collect()
+    }
     /// 3n(L+1) variational angles.
     pub fn num_theta(&self) -> usize {
         3 * self.qubits * (self.layers + 1)

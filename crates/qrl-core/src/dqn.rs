@@ -10,8 +10,135 @@
 //! `target_update` environment steps by the caller. No double DQN, no gradient clipping.
 
 use crate::model::{ModelConfig, ModelError, QNetwork};
-use crate::optim::{Adam, AdamConfig, LearningRates};
+use crate::optim::{Adam, AdamConfig, LearningRates, GROUPS};
+use documented::DocumentedFields;
 use serde::{Deserialize, Serialize};
+
+/// The DQN's hyperparameters with the paper's defaults (docs/paper.md). This is the one place
+/// they are written: the trainer's config keys, flags and help come from these fields and their
+/// docs, and the page's fine-tuning starts from the same values and is checked by the same
+/// [`DqnConfig::validate`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, DocumentedFields)]
+pub struct DqnConfig {
+    /// Replay memory size in transitions
+    pub replay_capacity: usize,
+    /// Steps of uniformly random play that fill the replay memory before learning starts
+    pub warmup_steps: u64,
+    /// Learn from one minibatch every this many environment steps
+    pub train_every: u64,
+    /// Copy the online network into the target network every this many environment steps
+    pub target_update: u64,
+    /// Minibatch size (the authors' code; Mnih et al. use 32)
+    pub batch_size: usize,
+    /// Discount factor
+    pub gamma: f64,
+    /// Rewards are multiplied by this in the TD target (the paper tries 1, 10 and 100)
+    pub reward_scale: f64,
+    /// Exploration epsilon at the end of the warm-up
+    pub epsilon_start: f64,
+    /// Exploration epsilon after the decay
+    pub epsilon_end: f64,
+    /// Environment steps over which epsilon falls linearly after the warm-up
+    pub epsilon_decay: u64,
+    /// Adam's learning rate of each parameter group
+    pub lr: LearningRates,
+    /// Adam's constants
+    pub adam: AdamConfig,
+}
+
+impl Default for DqnConfig {
+    fn default() -> Self {
+        Self {
+            replay_capacity: 100_000,
+            warmup_steps: 20_000,
+            train_every: 4,
+            target_update: 8_000,
+            batch_size: 64,
+            gamma: 0.99,
+            reward_scale: 1.0,
+            epsilon_start: 1.0,
+            epsilon_end: 0.01,
+            epsilon_decay: 250_000,
+            lr: LearningRates::uniform(2.5e-4),
+            adam: AdamConfig::default(),
+        }
+    }
+}
+
+/// A hyperparameter out of its range, named by its config key.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{key} must be {requirement}, got {value}")]
+pub struct ConfigError {
+    pub key: String,
+    pub requirement: String,
+    pub value: String,
+}
+
+impl ConfigError {
+    pub fn new(key: impl Into<String>, requirement: impl Into<String>, value: impl std::fmt::Display) -> Self {
+        Self { key: key.into(), requirement: requirement.into(), value: value.to_string() }
+    }
+}
+
+impl DqnConfig {
+    pub fn update_config(&self) -> UpdateConfig {
+        UpdateConfig { gamma: self.gamma, reward_scale: self.reward_scale, learning_rates: self.lr.clone(), adam: self.adam.clone() }
+    }
+
+    pub fn epsilon(&self) -> EpsilonSchedule {
+        EpsilonSchedule { start: self.epsilon_start, end: self.epsilon_end, warmup: self.warmup_steps, decay: self.epsilon_decay }
+    }
+
+    /// Updates between refreshes of the target network: the schedule `target_update` sets in
+    /// environment steps, counted in updates (one every `train_every` steps).
+    pub fn target_update_every(&self) -> u64 {
+        (self.target_update / self.train_every.max(1)).max(1)
+    }
+
+    /// Range checks, each naming the key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let positive = [
+            ("replay_capacity", self.replay_capacity as u64),
+            ("train_every", self.train_every),
+            ("target_update", self.target_update),
+            ("batch_size", self.batch_size as u64),
+            ("epsilon_decay", self.epsilon_decay),
+        ];
+        for (key, value) in positive {
+            if value == 0 {
+                return Err(ConfigError::new(key, "positive", value));
+            }
+        }
+        if self.replay_capacity < 2 * self.batch_size {
+            let requirement = format!("at least two batches (2 x batch_size = {})", 2 * self.batch_size);
+            return Err(ConfigError::new("replay_capacity", requirement, self.replay_capacity));
+        }
+        let unit = [("gamma", self.gamma), ("epsilon_start", self.epsilon_start), ("epsilon_end", self.epsilon_end)];
+        for (key, value) in unit {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(ConfigError::new(key, "between 0 and 1", value));
+            }
+        }
+        if !(self.reward_scale > 0.0 && self.reward_scale.is_finite()) {
+            return Err(ConfigError::new("reward_scale", "a positive number", self.reward_scale));
+        }
+        for group in GROUPS {
+            let rate = self.lr.get(group).unwrap_or_default();
+            if !(rate >= 0.0 && rate.is_finite()) {
+                return Err(ConfigError::new(format!("lr.{group}"), "a number >= 0 (0 freezes the group)", rate));
+            }
+        }
+        for (key, value) in [("adam.beta1", self.adam.beta1), ("adam.beta2", self.adam.beta2)] {
+            if !(0.0..1.0).contains(&value) {
+                return Err(ConfigError::new(key, "at least 0 and below 1", value));
+            }
+        }
+        if !(self.adam.epsilon > 0.0 && self.adam.epsilon.is_finite()) {
+            return Err(ConfigError::new("adam.epsilon", "a positive number", self.adam.epsilon));
+        }
+        Ok(())
+    }
+}
 
 /// Epsilon-greedy exploration: 1 during the random warm-up, then linear decay to `end`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

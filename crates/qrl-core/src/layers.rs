@@ -379,10 +379,9 @@ pub struct PqcLayer {
 }
 
 impl PqcLayer {
-    /// theta ~ N(0, (0.01 pi)^2), as the paper initialises it.
+    /// theta as the paper initialises it ([`Circuit::initial_theta`]).
     pub fn new(name: &str, circuit: Circuit, gradient: CircuitGradient, rng: &mut Rng) -> Self {
-        let sigma = 0.01 * std::f64::consts::PI;
-        let theta = (0..circuit.num_theta()).map(|_| (sigma * rng.normal()) as f32).collect();
+        let theta = circuit.initial_theta(rng).into_iter().map(|t| t as f32).collect();
         Self {
             theta: Param::new(format!("{name}.theta"), vec![circuit.num_theta()], theta),
             circuit,

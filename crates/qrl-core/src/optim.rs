@@ -8,62 +8,57 @@
 //! freezes it.
 
 use crate::layers::Param;
+use documented::DocumentedFields;
 use serde::{Deserialize, Serialize};
 
 /// The learning rate of every group of the paper's models.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, DocumentedFields)]
 #[serde(deny_unknown_fields)]
 pub struct LearningRates {
+    /// Learning rate of the first conv layer
     pub conv1: f64,
+    /// Learning rate of the second conv layer
     pub conv2: f64,
+    /// Learning rate of the third conv layer
     pub conv3: f64,
-    /// The pre-processing (hybrid) or bottleneck (classical) layer.
+    /// Learning rate of the linear pre-processing layer (hybrid) or bottleneck (classical): conv
+    /// features to the n*L latent features
     pub pre: f64,
-    /// The circuit's angles theta.
+    /// Learning rate of the circuit's angles theta
     pub pqc: f64,
-    /// The 512-unit layer of the classical models.
+    /// Learning rate of the 512-unit hidden layer (classical, mnih)
     pub hidden: f64,
-    /// The final layer: the rate the paper varies.
+    /// Learning rate of the final layer, to the Q-values: the one the paper varies
     pub post: f64,
 }
 
-pub const GROUPS: [&str; 7] = ["conv1", "conv2", "conv3", "pre", "pqc", "hidden", "post"];
+/// The groups' names, in the order of the fields above (the config keys `lr.conv1`, ...).
+pub const GROUPS: &[&str] = <LearningRates as DocumentedFields>::FIELD_NAMES;
 
 impl LearningRates {
     pub fn uniform(rate: f64) -> Self {
         Self { conv1: rate, conv2: rate, conv3: rate, pre: rate, pqc: rate, hidden: rate, post: rate }
     }
-    pub fn get(&self, group: &str) -> Option<f64> {
-        Some(match group {
-            "conv1" => self.conv1,
-            "conv2" => self.conv2,
-            "conv3" => self.conv3,
-            "pre" => self.pre,
-            "pqc" => self.pqc,
-            "hidden" => self.hidden,
-            "post" => self.post,
-            _ => return None,
-        })
+
+    /// The rates in the order of [`GROUPS`].
+    pub fn to_array(&self) -> [f64; 7] {
+        let Self { conv1, conv2, conv3, pre, pqc, hidden, post } = *self;
+        [conv1, conv2, conv3, pre, pqc, hidden, post]
     }
-    pub fn get_mut(&mut self, group: &str) -> Option<&mut f64> {
-        Some(match group {
-            "conv1" => &mut self.conv1,
-            "conv2" => &mut self.conv2,
-            "conv3" => &mut self.conv3,
-            "pre" => &mut self.pre,
-            "pqc" => &mut self.pqc,
-            "hidden" => &mut self.hidden,
-            "post" => &mut self.post,
-            _ => return None,
-        })
+
+    pub fn get(&self, group: &str) -> Option<f64> {
+        GROUPS.iter().position(|g| *g == group).map(|i| self.to_array()[i])
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, DocumentedFields)]
 #[serde(deny_unknown_fields)]
 pub struct AdamConfig {
+    /// Adam's decay rate of the first moment
     pub beta1: f64,
+    /// Adam's decay rate of the second moment
     pub beta2: f64,
+    /// Adam's epsilon, added to the uncorrected sqrt(v) (TensorFlow's default)
     pub epsilon: f64,
 }
 
@@ -145,6 +140,17 @@ mod tests {
         p.value[0] = value;
         p.grad[0] = grad;
         p
+    }
+
+    #[test]
+    fn each_group_name_reads_its_own_rate() {
+        let rates = LearningRates { conv1: 1.0, conv2: 2.0, conv3: 3.0, pre: 4.0, pqc: 5.0, hidden: 6.0, post: 7.0 };
+        let json = serde_json::to_value(&rates).unwrap();
+        assert_eq!(GROUPS.len(), json.as_object().unwrap().len());
+        for group in GROUPS {
+            assert_eq!(rates.get(group), json[group].as_f64(), "{group}");
+        }
+        assert_eq!(rates.get("conv4"), None);
     }
 
     #[test]

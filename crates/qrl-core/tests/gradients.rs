@@ -7,6 +7,7 @@ use qrl_core::layers::{
 };
 use qrl_core::model::{LatentActivation, ModelConfig, ModelError, QNetwork};
 use qrl_core::observation::OBS_LEN;
+use qrl_core::optim::GROUPS as ALL_GROUPS;
 use qrl_core::rng::Rng;
 
 fn normals(rng: &mut Rng, n: usize) -> Vec<f32> {
@@ -296,15 +297,13 @@ fn check_model_direction(config: ModelConfig, groups: &[&str], tolerance: f64) {
     );
 }
 
-const ALL_GROUPS: [&str; 7] = ["conv1", "conv2", "conv3", "pre", "pqc", "hidden", "post"];
-
 #[test]
 fn hybrid_model_gradients_reach_through_the_circuit_into_the_conv_stack() {
     let config = ModelConfig::hybrid(4, 4, 3);
     for group in ALL_GROUPS.iter().filter(|g| !matches!(**g, "hidden")) {
         check_model_direction(config.clone(), &[group], 1e-2);
     }
-    check_model_direction(config.clone(), &ALL_GROUPS, 1e-2);
+    check_model_direction(config.clone(), ALL_GROUPS, 1e-2);
     let tanh = ModelConfig { latent_activation: LatentActivation::TanhPi, ..config };
     check_model_direction(tanh, &["conv1", "pre", "pqc"], 1e-2);
 }

@@ -3,10 +3,9 @@
 use anyhow::Result;
 use clap::{Args, Subcommand};
 use qrl_core::circuit::{Circuit, Workspace};
-use qrl_core::dqn::{Batch, Learner, UpdateConfig};
+use qrl_core::dqn::{Batch, DqnConfig, Learner};
 use qrl_core::model::ModelConfig;
 use qrl_core::observation::OBS_LEN;
-use qrl_core::optim::{AdamConfig, LearningRates};
 use qrl_core::rng::Rng;
 use qrl_core::{linalg, parallel};
 use serde_json::json;
@@ -150,8 +149,8 @@ fn random_batch(rng: &mut Rng, size: usize) -> Batch {
 
 fn bench_model() -> Result<()> {
     let mut rng = Rng::seed(0);
-    let update =
-        UpdateConfig { gamma: 0.99, reward_scale: 1.0, learning_rates: LearningRates::uniform(2.5e-4), adam: AdamConfig::default() };
+    let dqn = DqnConfig::default();
+    let update = dqn.update_config();
     let models =
         [("q-baseline", ModelConfig::hybrid(4, 4, 3)), ("c-baseline", ModelConfig::classical(4, 4, 3)), ("mnih", ModelConfig::mnih(3))];
     // Measured here, beside the updates, so that each row's share means something on a machine
@@ -164,7 +163,8 @@ fn bench_model() -> Result<()> {
     );
     for (name, model) in models {
         let mut learner = Learner::from_config(model, 0, update.clone())?;
-        for size in [32, 64] {
+        // Mnih et al.'s batch and the paper's.
+        for size in [32, dqn.batch_size] {
             let batch = random_batch(&mut rng, size);
             let ms = median_ms(|| {
                 learner.update(&batch).unwrap();
@@ -251,7 +251,8 @@ fn bench_env() -> Result<()> {
     // The real loop, timed after a warm-up that fills the replay memory.
     let dir = tempfile::tempdir()?;
     let mut config = crate::config::resolve(Game::Pong, "q-baseline", None, &toml::Table::new())?;
-    (config.warmup_steps, config.replay_capacity, config.checkpoint_every, config.total_steps) = (2_000, 10_000, 1_000_000, 2_000);
+    (config.dqn.warmup_steps, config.dqn.replay_capacity, config.checkpoint_every, config.total_steps) = (2_000, 10_000, 1_000_000, 2_000);
+    let (batch, train_every) = (config.dqn.batch_size, config.dqn.train_every);
     let mut run = crate::run::Run::open(config, dir.path(), crate::run::Start::New)?;
     run.train(false)?;
     let steps = 1_200;
@@ -261,7 +262,7 @@ fn bench_env() -> Result<()> {
     let rate = steps as f64 / start.elapsed().as_secs_f64();
     println!(
         "{}",
-        json!({"name": "train_loop", "model": "q-baseline", "batch": 64, "train_every": 4, "steps_per_s": (rate * 10.0).round() / 10.0})
+        json!({"name": "train_loop", "model": "q-baseline", "batch": batch, "train_every": train_every, "steps_per_s": (rate * 10.0).round() / 10.0})
     );
     Ok(())
 }

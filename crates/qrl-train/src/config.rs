@@ -1,12 +1,15 @@
-//! Every hyperparameter of a training run, in one place, with its default.
+//! Every hyperparameter of a training run with its default: the run's own keys here, the DQN's in
+//! [`DqnConfig`] (qrl-core, which the page's fine-tuning shares). The flags of `train` are made
+//! from these keys (`flags.rs`).
 //!
 //! A run's config is built in layers, each a set of keys overriding the one before:
 //! the defaults below (docs/paper.md), then the preset (a row of the paper's table), then a TOML file
 //! (`--config`), then command-line flags. Unknown keys and out-of-range values are errors.
 
 use anyhow::{bail, Context, Result};
+use documented::DocumentedFields;
 use qrl_atari::Game;
-use qrl_core::dqn::{EpsilonSchedule, UpdateConfig};
+use qrl_core::dqn::{DqnConfig, EpsilonSchedule, UpdateConfig};
 use qrl_core::layers::CircuitGradient;
 use qrl_core::model::{LatentActivation, ModelConfig, ModelKind};
 use qrl_core::observation::Preprocessing;
@@ -15,59 +18,48 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use toml::{Table, Value};
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// A run's config: each field's doc is its help line in `train --help` (`flags.rs`), so it says
+/// what the key means to a user.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, DocumentedFields)]
 pub struct TrainConfig {
-    /// `pong` or `breakout`.
+    /// pong or breakout
     pub game: Game,
-    /// The row of the paper's table this run starts from (informational once resolved).
+    /// The row of the paper's table the run starts from
     pub preset: String,
+    /// Seed of the network's initialisation, the exploration, the replay sampling and the
+    /// emulator: the same seed and config give the same run, to the bit
     pub seed: u64,
 
-    /// `hybrid`, `classical` (with the n*L bottleneck) or `mnih`.
+    /// hybrid (conv stack, n*L latent features, the circuit, <Z> to Q-values), classical (the
+    /// same n*L bottleneck, then a 512-unit ReLU layer in the circuit's place) or mnih (Mnih et
+    /// al.'s DQN: the conv stack and a 512-unit ReLU layer)
     pub model: ModelKind,
-    /// Qubits n of the circuit (with `layers`, the classical bottleneck's width n*L).
+    /// Qubits n of the circuit (with layers, the classical bottleneck's width n*L)
     pub qubits: usize,
-    /// Layers L of the circuit.
+    /// Layers L of the circuit; the circuit reads n*L latent features
     pub layers: usize,
-    /// `linear` (the paper's default) or `tanh-pi` for the latent features.
+    /// linear (the paper's) or tanh-pi (the latent features bounded to (-pi, pi), the paper's
+    /// ablation): the circuit's encoding angles
     pub latent_activation: LatentActivation,
-    /// `adjoint` or `parameter-shift`.
+    /// adjoint (exact, one backward pass) or parameter-shift (exact, two circuits per angle)
     pub circuit_gradient: CircuitGradient,
 
-    /// Environment steps of the run: 1,000,000 for Pong, 2,500,000 for Breakout.
+    /// Environment steps of the run; with --resume, trains an ended run on to this step
     pub total_steps: u64,
-    /// Replay memory size in transitions.
-    pub replay_capacity: usize,
-    /// Steps of uniformly random play that fill the replay memory before learning.
-    pub warmup_steps: u64,
-    /// Learn every this many environment steps.
-    pub train_every: u64,
-    /// Copy the online network into the target network every this many environment steps.
-    pub target_update: u64,
-    /// Minibatch size (the authors' code: 64; Mnih et al.: 32).
-    pub batch_size: usize,
-    pub gamma: f64,
-    /// Rewards are multiplied by this in the TD target (1, 10 or 100 in the paper).
-    pub reward_scale: f64,
-    pub epsilon_start: f64,
-    pub epsilon_end: f64,
-    /// Steps over which epsilon decays linearly after the warm-up.
-    pub epsilon_decay: u64,
-    /// Adam's learning rate for each group.
-    pub lr: LearningRates,
-    pub adam: AdamConfig,
+    /// The DQN's hyperparameters, whose keys sit at the top level of the config
+    #[serde(flatten)]
+    pub dqn: DqnConfig,
 
-    /// Write a row of train.csv every this many environment steps.
+    /// Write a row of train.csv every this many environment steps
     pub log_every: u64,
     /// Write the latent features of the current observation to latent.csv every this many
-    /// environment steps (the paper's appendix H samples them every 10,000). Runs begun before
-    /// the key existed read the default.
+    /// environment steps (the paper's appendix H samples them every 10,000)
     #[serde(default = "default_latent_every")]
     pub latent_every: u64,
-    /// Write a checkpoint (and the state to resume from) every this many environment steps.
+    /// Write a checkpoint (and the state to resume from) every this many environment steps; also
+    /// at the end and at Ctrl-C
     pub checkpoint_every: u64,
-    /// Keep the replay memory with each checkpoint, so that a resumed run continues exactly.
+    /// Keep the replay memory with the newest checkpoint, so that a resumed run continues exactly
     pub save_replay: bool,
 }
 
@@ -87,18 +79,7 @@ impl TrainConfig {
                 Game::Pong => 1_000_000,
                 Game::Breakout => 2_500_000,
             },
-            replay_capacity: 100_000,
-            warmup_steps: 20_000,
-            train_every: 4,
-            target_update: 8_000,
-            batch_size: 64,
-            gamma: 0.99,
-            reward_scale: 1.0,
-            epsilon_start: 1.0,
-            epsilon_end: 0.01,
-            epsilon_decay: 250_000,
-            lr: LearningRates::uniform(2.5e-4),
-            adam: AdamConfig::default(),
+            dqn: DqnConfig::default(),
             log_every: 1_000,
             latent_every: default_latent_every(),
             checkpoint_every: 50_000,
@@ -118,11 +99,11 @@ impl TrainConfig {
     }
 
     pub fn update_config(&self) -> UpdateConfig {
-        UpdateConfig { gamma: self.gamma, reward_scale: self.reward_scale, learning_rates: self.lr.clone(), adam: self.adam.clone() }
+        self.dqn.update_config()
     }
 
     pub fn epsilon(&self) -> EpsilonSchedule {
-        EpsilonSchedule { start: self.epsilon_start, end: self.epsilon_end, warmup: self.warmup_steps, decay: self.epsilon_decay }
+        self.dqn.epsilon()
     }
 
     pub fn preprocessing(&self) -> Preprocessing {
@@ -132,39 +113,17 @@ impl TrainConfig {
     /// Range checks, each naming the key.
     pub fn validate(&self) -> Result<()> {
         self.model_config().validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+        self.dqn.validate()?;
         let positive = [
             ("total_steps", self.total_steps),
-            ("train_every", self.train_every),
-            ("target_update", self.target_update),
-            ("epsilon_decay", self.epsilon_decay),
             ("log_every", self.log_every),
             ("latent_every", self.latent_every),
             ("checkpoint_every", self.checkpoint_every),
-            ("batch_size", self.batch_size as u64),
-            ("replay_capacity", self.replay_capacity as u64),
         ];
         for (key, value) in positive {
             if value == 0 {
                 bail!("{key} must be positive, got 0");
             }
-        }
-        if self.replay_capacity < 2 * self.batch_size {
-            bail!("replay_capacity ({}) must hold at least two batches ({})", self.replay_capacity, self.batch_size);
-        }
-        for group in qrl_core::optim::GROUPS {
-            let rate = self.lr.get(group).unwrap_or_default();
-            if !(rate > 0.0 && rate.is_finite()) {
-                bail!("lr.{group} must be a positive number, got {rate}");
-            }
-        }
-        let unit = [("gamma", self.gamma), ("epsilon_start", self.epsilon_start), ("epsilon_end", self.epsilon_end)];
-        for (key, value) in unit {
-            if !(0.0..=1.0).contains(&value) {
-                bail!("{key} must be between 0 and 1, got {value}");
-            }
-        }
-        if !(self.reward_scale > 0.0 && self.reward_scale.is_finite()) {
-            bail!("reward_scale must be a positive number, got {}", self.reward_scale);
         }
         Ok(())
     }
@@ -175,9 +134,8 @@ impl TrainConfig {
     }
 
     pub fn from_toml(text: &str) -> Result<Self> {
-        let config: Self = toml::from_str(text)?;
-        config.validate()?;
-        Ok(config)
+        let table = layer_from_toml(text, "the config")?;
+        from_table(&table)
     }
 
     /// The config of the run in `dir`, which a folder without one is told it is not.
@@ -189,6 +147,32 @@ impl TrainConfig {
         let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
         Self::from_toml(&text).with_context(|| format!("{} is not a valid run config", path.display()))
     }
+}
+
+/// What a config key means, from the doc of its field: `batch_size`, `lr.post`, `adam.beta1`.
+pub fn key_doc(key: &str) -> Option<&'static str> {
+    let doc = match key.split_once('.') {
+        Some(("lr", group)) => LearningRates::get_field_docs(group).ok(),
+        Some(("adam", name)) => AdamConfig::get_field_docs(name).ok(),
+        Some(_) => None,
+        None => TrainConfig::get_field_docs(key).or_else(|_| DqnConfig::get_field_docs(key)).ok(),
+    };
+    doc.filter(|_| key != "dqn")
+}
+
+/// Every key of the config with its value in `config`, dotted (`lr.post`), in the file's order.
+pub fn keys(config: &TrainConfig) -> Vec<(String, Value)> {
+    fn walk(table: &Table, prefix: &str, out: &mut Vec<(String, Value)>) {
+        for (key, value) in table {
+            match value {
+                Value::Table(inner) => walk(inner, &format!("{prefix}{key}."), out),
+                value => out.push((format!("{prefix}{key}"), value.clone())),
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(&Table::try_from(config).expect("a config serialises"), "", &mut out);
+    out
 }
 
 fn default_latent_every() -> u64 {
@@ -253,7 +237,14 @@ pub fn resolve(game: Game, preset: &str, file: Option<&str>, flags: &Table) -> R
         merge(&mut table, layer);
     }
     merge(&mut table, flags.clone());
-    let text = toml::to_string(&table).expect("a table serialises");
+    from_table(&table)
+}
+
+/// A config from a table of keys: every key known, every value of the key's type and range.
+fn from_table(table: &Table) -> Result<TrainConfig> {
+    let known = Table::try_from(TrainConfig::defaults(Game::Pong)).expect("defaults serialise");
+    check_keys(table, &known, "")?;
+    let text = toml::to_string(table).expect("a table serialises");
     let config: TrainConfig = toml::from_str(&text).map_err(|e| {
         // Name the offending key: quote the line of the merged config the error points into.
         let line = e.span().and_then(|span| {
@@ -269,6 +260,51 @@ pub fn resolve(game: Game, preset: &str, file: Option<&str>, flags: &Table) -> R
     Ok(config)
 }
 
+/// Refuses a key the config does not have, suggesting the nearest one it does, and a value not of
+/// its key's kind (the type check after this could not name a key of [`DqnConfig`]).
+fn check_keys(table: &Table, known: &Table, prefix: &str) -> Result<()> {
+    for (key, value) in table {
+        let Some(expected) = known.get(key) else {
+            let nearest = known.keys().min_by_key(|k| edit_distance(k, key)).filter(|k| edit_distance(k, key) <= 2);
+            let hint = nearest.map(|k| format!("; did you mean `{prefix}{k}`?")).unwrap_or_default();
+            bail!("unknown key `{prefix}{key}`{hint} (`train --help` lists them all)");
+        };
+        let kind = match (expected, value) {
+            (Value::Table(expected), Value::Table(inner)) => {
+                check_keys(inner, expected, &format!("{prefix}{key}."))?;
+                continue;
+            }
+            (Value::Integer(_), Value::Integer(v)) if *v >= 0 => continue,
+            (Value::Float(_), Value::Float(_) | Value::Integer(_)) => continue,
+            (Value::Boolean(_), Value::Boolean(_)) | (Value::String(_), Value::String(_)) => continue,
+            (Value::Integer(_), _) => "a whole number >= 0",
+            (Value::Float(_), _) => "a number",
+            (Value::Boolean(_), _) => "true or false",
+            (Value::String(_), _) => "a name in quotes",
+            (Value::Table(_), _) => "a table of keys",
+            (Value::Array(_) | Value::Datetime(_), _) => unreachable!("the config has no arrays or dates"),
+        };
+        bail!("{prefix}{key} must be {kind}, got {value}");
+    }
+    Ok(())
+}
+
+/// Levenshtein distance, for suggesting a key.
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut row: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut diagonal = row[0];
+        row[0] = i + 1;
+        for (j, &cb) in b.iter().enumerate() {
+            let substitution = diagonal + usize::from(ca != cb);
+            diagonal = row[j + 1];
+            row[j + 1] = substitution.min(row[j] + 1).min(row[j + 1] + 1);
+        }
+    }
+    row[b.len()]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -280,7 +316,7 @@ mod tests {
     #[test]
     fn presets_are_the_papers_table() {
         let q1f = resolve(Game::Pong, "q-1f", None, &Table::new()).unwrap();
-        assert_eq!((q1f.lr.post, q1f.lr.conv1, q1f.reward_scale, q1f.qubits), (0.25, 2.5e-4, 100.0, 4));
+        assert_eq!((q1f.dqn.lr.post, q1f.dqn.lr.conv1, q1f.dqn.reward_scale, q1f.qubits), (0.25, 2.5e-4, 100.0, 4));
         let c2 = resolve(Game::Breakout, "c-2", None, &Table::new()).unwrap();
         assert_eq!((c2.model, c2.qubits, c2.layers, c2.total_steps), (ModelKind::Classical, 6, 6, 2_500_000));
         assert_eq!(resolve(Game::Pong, "mnih", None, &Table::new()).unwrap().model, ModelKind::Mnih);
@@ -293,15 +329,18 @@ mod tests {
     fn layers_override_in_order_file_then_flags() {
         let file = "batch_size = 32\nlr.post = 0.01\n[adam]\nepsilon = 1e-8\n";
         let config = resolve(Game::Pong, "q-1a", Some(file), &flags("batch_size = 16")).unwrap();
-        assert_eq!((config.batch_size, config.lr.post, config.adam.epsilon, config.adam.beta1), (16, 0.01, 1e-8, 0.9));
+        assert_eq!((config.dqn.batch_size, config.dqn.lr.post, config.dqn.adam.epsilon, config.dqn.adam.beta1), (16, 0.01, 1e-8, 0.9));
     }
 
     #[test]
     fn bad_keys_and_values_are_named() {
         let err = |file: &str| resolve(Game::Pong, "q-baseline", Some(file), &Table::new()).unwrap_err().to_string();
-        assert!(err("batch_sise = 3").contains("unknown field `batch_sise`"), "{}", err("batch_sise = 3"));
-        assert!(err("total_steps = -5").contains("total_steps"), "{}", err("total_steps = -5"));
-        assert_eq!(err("lr.pqc = 0.0"), "lr.pqc must be a positive number, got 0");
+        assert_eq!(err("batch_sise = 3"), "unknown key `batch_sise`; did you mean `batch_size`? (`train --help` lists them all)");
+        assert!(err("[adam]\nbeta3 = 0.5").starts_with("unknown key `adam.beta3`; did you mean `adam.beta1`?"));
+        assert_eq!(err("total_steps = -5"), "total_steps must be a whole number >= 0, got -5");
+        assert_eq!(err("lr.pqc = -1.0"), "lr.pqc must be a number >= 0 (0 freezes the group), got -1");
+        assert_eq!(err("batch_size = -5"), "batch_size must be a whole number >= 0, got -5");
+        assert_eq!(err("gamma = \"high\""), "gamma must be a number, got \"high\"");
         assert_eq!(err("qubits = 0"), "circuit: qubits must be between 1 and 12, got 0");
         assert!(err("gamma = 1.5").contains("gamma must be between 0 and 1"));
         assert!(err("game = \"breakout\"").contains("the run is for pong"));

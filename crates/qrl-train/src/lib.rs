@@ -9,6 +9,7 @@ pub mod bench;
 pub mod circuit_cmd;
 pub mod config;
 pub mod eval;
+pub mod flags;
 #[allow(unsafe_code)]
 pub mod interrupt;
 pub mod logs;

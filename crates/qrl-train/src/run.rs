@@ -96,7 +96,7 @@ impl Run {
         let seed = config.seed;
         let env = AtariEnv::new(config.game, seed)?;
         let learner = Learner::from_config(config.model_config(), seed, config.update_config())?;
-        let replay = ReplayMemory::new(config.replay_capacity, FRAME_LEN);
+        let replay = ReplayMemory::new(config.dqn.replay_capacity, FRAME_LEN);
         let mut run = Self {
             stack: FrameStack::new(&[0; FRAME_LEN]),
             explore: Rng::stream(seed, "exploration"),
@@ -159,7 +159,7 @@ impl Run {
     }
 
     fn frames_before_learning(&self) -> u64 {
-        self.config.warmup_steps.min(self.config.replay_capacity as u64)
+        self.config.dqn.warmup_steps.min(self.config.dqn.replay_capacity as u64)
     }
 
     /// Epsilon-greedy on the online network.
@@ -199,8 +199,8 @@ impl Run {
             if outcome.done {
                 self.end_episode(epsilon)?;
             }
-            if step > config.warmup_steps && self.memory_ready() && step.is_multiple_of(config.train_every) {
-                self.replay.sample(&mut self.sample, config.batch_size, &mut self.batch)?;
+            if step > config.dqn.warmup_steps && self.memory_ready() && step.is_multiple_of(config.dqn.train_every) {
+                self.replay.sample(&mut self.sample, config.dqn.batch_size, &mut self.batch)?;
                 let stats = self
                     .learner
                     .update(&self.batch)
@@ -223,7 +223,7 @@ impl Run {
                     interval.latent_max = latent.iter().copied().fold(interval.latent_max, f32::max);
                 }
             }
-            if step.is_multiple_of(config.target_update) {
+            if step.is_multiple_of(config.dqn.target_update) {
                 self.learner.sync_target();
             }
             if step.is_multiple_of(config.log_every) {
@@ -477,12 +477,12 @@ impl Run {
         let file = std::fs::File::open(&path).with_context(|| format!("opening {}", path.display()))?;
         let mut gz = flate2::read::GzDecoder::new(std::io::BufReader::new(file));
         let replay = ReplayMemory::read_from(&mut gz, self.config.model_config().actions).map_err(|e| damaged(e.to_string()))?;
-        if replay.capacity() != self.config.replay_capacity || replay.frame_len() != FRAME_LEN {
+        if replay.capacity() != self.config.dqn.replay_capacity || replay.frame_len() != FRAME_LEN {
             return Err(damaged(format!(
                 "it holds {} frames of {} bytes, the run's config {} of {FRAME_LEN}",
                 replay.capacity(),
                 replay.frame_len(),
-                self.config.replay_capacity
+                self.config.dqn.replay_capacity
             )));
         }
         // Every step stores the environment's frame last, and so does every reset.

@@ -258,9 +258,9 @@ fn bad_runs_exit_2_with_a_message() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("c.toml");
     for (contents, message) in [
-        ("batch_sise = 3", "unknown field `batch_sise`"),
-        ("total_steps = -1", "total_steps"),
-        ("[lr]\npost = -1.0", "lr.post must be a positive number"),
+        ("batch_sise = 3", "unknown key `batch_sise`; did you mean `batch_size`?"),
+        ("total_steps = -1", "total_steps must be a whole number >= 0, got -1"),
+        ("[lr]\npost = -1.0", "lr.post must be a number >= 0"),
         ("qubits = 0", "qubits must be between 1 and 12"),
         ("this is not toml", "not valid TOML"),
     ] {
