@@ -6,11 +6,11 @@
 
 #![forbid(unsafe_code)]
 
-use qrl_core::dqn::{Batch, Learner, UpdateConfig};
+use qrl_core::dqn::{Batch, DqnConfig, Learner};
 use qrl_core::model::QNetwork;
-use qrl_core::observation::OBS_LEN;
-use qrl_core::optim::{AdamConfig, LearningRates};
-use qrl_core::preprocess::{rgb, SCREEN_LEN};
+use qrl_core::observation::{FRAME_LEN, FRAME_SIDE, OBS_LEN, STACK};
+use qrl_core::optim::LearningRates;
+use qrl_core::preprocess::{rgb, SCREEN_HEIGHT, SCREEN_LEN, SCREEN_WIDTH};
 use qrl_core::recording::{FrameCache, Recording};
 use qrl_core::replay::ReplayMemory;
 use qrl_core::rng::Rng;
@@ -18,12 +18,20 @@ use qrl_core::stats::BoxStats;
 use qrl_core::{checkpoint, circuit, diagram};
 use serde::{Deserialize, Serialize};
 use wasm_bindgen::prelude::*;
+use wasm_bindgen::Clamped;
+use web_sys::{CanvasRenderingContext2d, ImageData};
+
+/// Puts RGBA pixels into a canvas at its top left.
+fn put_pixels(canvas: &CanvasRenderingContext2d, rgba: &[u8], width: usize, height: usize) -> Result<(), JsError> {
+    let js_error = |e: JsValue| JsError::new(&format!("drawing into the canvas: {e:?}"));
+    let image = ImageData::new_with_u8_clamped_array_and_sh(Clamped(rgba), width as u32, height as u32).map_err(js_error)?;
+    canvas.put_image_data(&image, 0.0, 0.0).map_err(js_error)
+}
 
 fn to_js<T: serde::Serialize>(value: &T) -> Result<JsValue, JsError> {
     value.serialize(&serde_wasm_bindgen::Serializer::json_compatible()).map_err(|e| JsError::new(&e.to_string()))
 }
 
-/// The paper's parametrized quantum circuit of `qubits` qubits and `layers` layers.
 /// The learning-rate groups, in the trainer's order (`qrl_core::optim::GROUPS`): the fine-tune
 /// panel offers these.
 #[wasm_bindgen(js_name = learningRateGroups)]
@@ -31,6 +39,7 @@ pub fn learning_rate_groups() -> Vec<String> {
     qrl_core::optim::GROUPS.iter().map(|group| group.to_string()).collect()
 }
 
+/// The paper's parametrized quantum circuit of `qubits` qubits and `layers` layers.
 #[wasm_bindgen]
 pub struct Circuit {
     inner: circuit::Circuit,
@@ -63,6 +72,21 @@ impl Circuit {
     #[wasm_bindgen(getter, js_name = numInputs)]
     pub fn num_inputs(&self) -> usize {
         self.inner.num_inputs()
+    }
+
+    /// Angles theta for the circuit page: `ramp` (theta_j = 0.01 (j+1), the first cirq test
+    /// case), `init` (the paper's initialisation, as a new model gets it) or `random` (each
+    /// N(0, 1)), the last two drawn from `seed`.
+    #[wasm_bindgen(js_name = presetTheta)]
+    pub fn preset_theta(&self, preset: &str, seed: u64) -> Result<Vec<f64>, JsError> {
+        let mut rng = Rng::stream(seed, "circuit page");
+        let n = self.inner.num_theta();
+        match preset {
+            "ramp" => Ok((0..n).map(|j| 0.01 * (j + 1) as f64).collect()),
+            "init" => Ok(self.inner.initial_theta(&mut rng)),
+            "random" => Ok((0..n).map(|_| rng.normal()).collect()),
+            _ => Err(JsError::new(&format!("no theta preset {preset:?}: ramp, init or random"))),
+        }
     }
 
     /// `{expectations, jacobian_theta, jacobian_inputs}` of one sample, as `train circuit eval` prints it.
@@ -379,6 +403,30 @@ impl Replay {
         Ok(out)
     }
 
+    /// Draws frame `frame` into a canvas of 160x210: the pixels go from wasm memory into the
+    /// canvas without a copy through JavaScript.
+    #[wasm_bindgen(js_name = drawScreen)]
+    pub fn draw_screen(&self, frame: usize, canvas: &CanvasRenderingContext2d) -> Result<(), JsError> {
+        put_pixels(canvas, &self.screen_rgba(frame)?, SCREEN_WIDTH, SCREEN_HEIGHT)
+    }
+
+    /// Draws step `step`'s observation into four canvases of 84x84, oldest frame first, in grey.
+    #[wasm_bindgen(js_name = drawObservation)]
+    pub fn draw_observation(&mut self, step: usize, canvases: Vec<CanvasRenderingContext2d>) -> Result<(), JsError> {
+        if canvases.len() != STACK {
+            return Err(JsError::new(&format!("an observation has {STACK} frames, got {} canvases", canvases.len())));
+        }
+        let observation = self.observation(step)?;
+        let mut rgba = vec![255u8; FRAME_LEN * 4];
+        for (k, canvas) in canvases.iter().enumerate() {
+            for (pixel, stacked) in rgba.chunks_exact_mut(4).zip(observation.chunks_exact(STACK)) {
+                pixel[..3].fill(stacked[k]);
+            }
+            put_pixels(canvas, &rgba, FRAME_SIDE, FRAME_SIDE)?;
+        }
+        Ok(())
+    }
+
     /// Step `step`'s observation, 84x84x4 bytes rebuilt from the raw frames by core's pipeline.
     pub fn observation(&mut self, step: usize) -> Result<Vec<u8>, JsError> {
         self.check_step(step)?;
@@ -429,28 +477,21 @@ impl Replay {
     }
 }
 
-/// What the page may set for fine-tuning.
+/// The trainer's DQN hyperparameters with their defaults (`qrl_core::dqn::DqnConfig`): the
+/// fine-tune panel starts from these and sends them back, changed, to [`FineTuner::new`].
+#[wasm_bindgen(js_name = dqnDefaults)]
+pub fn dqn_defaults() -> Result<JsValue, JsError> {
+    to_js(&DqnConfig::default())
+}
+
+/// What the page sets for fine-tuning: the trainer's hyperparameters, of which the replay and
+/// exploration keys go unused (the transitions are the recording's).
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct FineTuneSettings {
-    /// Learning rate per group; 0 freezes a group.
-    rates: LearningRates,
-    reward_scale: f64,
-    batch_size: usize,
-    #[serde(default = "default_gamma")]
-    gamma: f64,
-    /// Refresh the target network every this many updates.
-    #[serde(default = "default_target_every")]
-    target_every: u64,
+    dqn: DqnConfig,
     #[serde(default)]
     seed: u64,
-}
-
-fn default_gamma() -> f64 {
-    0.99
-}
-fn default_target_every() -> u64 {
-    100
 }
 
 /// TD learning with a target network on a recording's transitions: the trainer's own update.
@@ -473,24 +514,16 @@ impl FineTuner {
         model.check_compatible(replay)?;
         let s: FineTuneSettings =
             serde_wasm_bindgen::from_value(settings).map_err(|e| JsError::new(&format!("fine-tune settings: {e}")))?;
-        let check = |ok: bool, what: &str| if ok { Ok(()) } else { Err(JsError::new(what)) };
-        check((1..=256).contains(&s.batch_size), "batch size must be between 1 and 256")?;
-        check(s.reward_scale > 0.0 && s.reward_scale.is_finite(), "reward scale must be positive")?;
-        check((0.0..=1.0).contains(&s.gamma), "gamma must be between 0 and 1")?;
-        check(s.target_every > 0, "the target network must be refreshed every 1 or more updates")?;
-        for group in qrl_core::optim::GROUPS {
-            let rate = s.rates.get(group).unwrap_or_default();
-            check(rate >= 0.0 && rate.is_finite() && rate < 1.0, "learning rates must be between 0 and 1")?;
-        }
-        let config = UpdateConfig { gamma: s.gamma, reward_scale: s.reward_scale, learning_rates: s.rates, adam: AdamConfig::default() };
+        s.dqn.validate()?;
+        let memory = replay.rec.replay_memory();
         Ok(FineTuner {
-            learner: Learner::new(model.net.clone(), config),
+            learner: Learner::new(model.net.clone(), s.dqn.update_config()),
             info: model.info.clone(),
-            memory: replay.rec.replay_memory(),
+            memory,
             rng: Rng::stream(s.seed, "fine-tune"),
             batch: Batch::default(),
-            batch_size: s.batch_size,
-            target_every: s.target_every,
+            batch_size: s.dqn.batch_size,
+            target_every: s.dqn.target_update_every(),
             updates: 0,
         })
     }

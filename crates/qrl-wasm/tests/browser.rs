@@ -2,7 +2,7 @@
 //! that the native tests check, through the bindings JavaScript calls.
 #![cfg(target_arch = "wasm32")]
 
-use qrl_wasm::{Circuit, FeatureMean, FineTuner, Model, Replay};
+use qrl_wasm::{dqn_defaults, Circuit, FeatureMean, FineTuner, Model, Replay};
 use serde::Deserialize;
 use wasm_bindgen_test::*;
 
@@ -228,11 +228,12 @@ fn a_recording_of_another_game_and_damaged_recordings_are_refused() {
 #[wasm_bindgen_test]
 fn fine_tuning_in_wasm_runs_the_trainers_update_and_saves_a_loadable_checkpoint() {
     let (model, replay) = breakout();
-    let settings = serde_json::json!({
-        "rates": {"conv1": 0.0, "conv2": 0.0, "conv3": 0.0, "pre": 0.0, "pqc": 0.01, "hidden": 0.0, "post": 0.01},
-        "reward_scale": 10.0, "batch_size": 8,
-    });
-    // As the page passes them: a plain object.
+    // As the page does: the trainer's defaults, some of them changed, as a plain object.
+    let mut dqn: serde_json::Value = serde_wasm_bindgen::from_value(dqn_defaults().unwrap()).unwrap();
+    assert_eq!((dqn["batch_size"].as_u64(), dqn["gamma"].as_f64()), (Some(64), Some(0.99)), "the paper's values");
+    dqn["lr"] = serde_json::json!({"conv1": 0.0, "conv2": 0.0, "conv3": 0.0, "pre": 0.0, "pqc": 0.01, "hidden": 0.0, "post": 0.01});
+    (dqn["reward_scale"], dqn["batch_size"]) = (10.0.into(), 8.into());
+    let settings = serde_json::json!({ "dqn": dqn });
     let js = |v: &serde_json::Value| serde::Serialize::serialize(v, &serde_wasm_bindgen::Serializer::json_compatible()).unwrap();
     let mut tuner = FineTuner::new(&model, &replay, js(&settings)).unwrap();
     #[derive(Deserialize)]
@@ -254,8 +255,11 @@ fn fine_tuning_in_wasm_runs_the_trainers_update_and_saves_a_loadable_checkpoint(
     let mut original = Model::from_checkpoint(BREAKOUT_CHECKPOINT).unwrap();
     let observation = vec![7u8; 84 * 84 * 4];
     assert_ne!(tuned.forward(&observation).unwrap(), original.forward(&observation).unwrap(), "fine-tuning changed the model");
-    let bad = serde_json::json!({"rates": {"conv1": -1.0}, "reward_scale": 1.0, "batch_size": 8});
-    assert!(FineTuner::new(&model, &replay, js(&bad)).is_err());
+    // The trainer's own range check, word for word.
+    let mut bad = settings.clone();
+    bad["dqn"]["lr"]["conv1"] = (-1.0).into();
+    let err = FineTuner::new(&model, &replay, js(&bad)).err().map(|e| format!("{:?}", wasm_bindgen::JsValue::from(e)));
+    assert!(err.as_ref().is_some_and(|e| e.contains("lr.conv1 must be a number >= 0 (0 freezes the group), got -1")), "{err:?}");
 }
 
 #[wasm_bindgen_test]
