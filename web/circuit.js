@@ -1,15 +1,11 @@
 // The circuit page: JavaScript only reads sliders and draws; the wasm module does all the maths.
-import init, { Circuit, Model } from "./pkg/qrl_wasm.js";
+
 import { drawDiagram } from "./diagram.js";
+import init, { Circuit, Model } from "./pkg/qrl_wasm.js";
 
 const QUBITS = 4;
 const LAYERS = 4;
 const status = document.getElementById("status");
-
-function gaussian(sigma) {
-  const u = 1 - Math.random();
-  return sigma * Math.sqrt(-2 * Math.log(u)) * Math.cos(2 * Math.PI * Math.random());
-}
 
 // The θ of the playground's Pong model, read from its checkpoint by the wasm module.
 async function trainedTheta() {
@@ -23,18 +19,21 @@ async function trainedTheta() {
   }
 }
 
-const thetaPresets = {
-  ramp: (n) => Array.from({ length: n }, (_, j) => 0.01 * (j + 1)),
-  init: (n) => Array.from({ length: n }, () => gaussian(0.01 * Math.PI)),
-  random: (n) => Array.from({ length: n }, () => gaussian(1)),
-  pong: () => trainedTheta(),
-};
+// θ for the radio buttons: the trained model's, or one the wasm module makes (a fresh seed each
+// time for the random ones).
+const newSeed = () => crypto.getRandomValues(new Uint32Array(1))[0];
+async function presetTheta(circuit, preset) {
+  return preset === "pong" ? trainedTheta() : Array.from(circuit.presetTheta(preset, BigInt(newSeed())));
+}
 
 function buildSliders(container, count, onInput) {
   const sliders = [];
   for (let k = 0; k < count; k++) {
     const id = `x${k}`;
-    const label = Object.assign(document.createElement("label"), { htmlFor: id, textContent: `x${k} (layer ${Math.floor(k / QUBITS)}, q${k % QUBITS})` });
+    const label = Object.assign(document.createElement("label"), {
+      htmlFor: id,
+      textContent: `x${k} (layer ${Math.floor(k / QUBITS)}, q${k % QUBITS})`,
+    });
     // Whole hundredths of a radian, so that 0 is a position the slider can take.
     const input = Object.assign(document.createElement("input"), { type: "range", id, min: -314, max: 314, step: 1, value: 0 });
     const out = document.createElement("output");
@@ -56,14 +55,16 @@ function barSpan(value) {
 async function main() {
   await init();
   const circuit = new Circuit(QUBITS, LAYERS);
-  let theta = thetaPresets.ramp(circuit.numTheta);
+  let theta = await presetTheta(circuit, "ramp");
   const showAngles = drawDiagram(document.getElementById("diagram"), circuit.layout(), QUBITS);
   const rows = document.querySelector("#qubits tbody");
   const sliders = buildSliders(document.getElementById("inputs"), circuit.numInputs, update);
 
   function update() {
     const inputs = sliders.map((s) => Number(s.input.value) / 100);
-    sliders.forEach((s, k) => (s.out.value = inputs[k].toFixed(2)));
+    sliders.forEach((s, k) => {
+      s.out.value = inputs[k].toFixed(2);
+    });
     const bloch = circuit.bloch(theta, inputs);
     rows.replaceChildren(
       ...Array.from({ length: QUBITS }, (_, q) => {
@@ -86,18 +87,22 @@ async function main() {
   }
 
   document.getElementById("zero-inputs").addEventListener("click", () => {
-    sliders.forEach((s) => (s.input.value = 0));
+    sliders.forEach((s) => {
+      s.input.value = 0;
+    });
     update();
   });
   document.getElementById("random-inputs").addEventListener("click", () => {
-    sliders.forEach((s) => (s.input.value = Math.round((Math.random() * 2 - 1) * 314)));
+    sliders.forEach((s) => {
+      s.input.value = Math.round((Math.random() * 2 - 1) * 314);
+    });
     update();
   });
   const ready = `Simulated in WebAssembly: ${QUBITS} qubits, ${LAYERS} layers, ${circuit.numTheta} variational angles.`;
   for (const radio of document.querySelectorAll('input[name="theta"]')) {
     radio.addEventListener("change", async () => {
       try {
-        const next = await thetaPresets[radio.value](circuit.numTheta);
+        const next = await presetTheta(circuit, radio.value);
         if (next.length !== circuit.numTheta) throw new Error(`the model has ${next.length} angles θ, this circuit ${circuit.numTheta}`);
         theta = next;
         status.textContent = ready;

@@ -11,9 +11,13 @@ function svg(tag, attrs, text) {
 // Draws the gates where the simulation's own layout puts them; returns a function that writes
 // the current angle values under the gates.
 export function drawDiagram(container, layout, qubits) {
-  const colWidth = 46, rowHeight = 44, left = 34, top = 18;
+  const colWidth = 46,
+    rowHeight = 44,
+    left = 34,
+    top = 18;
   const columns = Math.max(...layout.map((g) => g.column)) + 1;
-  const width = left + columns * colWidth + 30, height = top + qubits * rowHeight;
+  const width = left + columns * colWidth + 30,
+    height = top + qubits * rowHeight;
   const root = svg("svg", { width, height, viewBox: `0 0 ${width} ${height}`, role: "img" });
   const y = (q) => top + q * rowHeight + 12;
   const x = (c) => left + c * colWidth + colWidth / 2;
@@ -30,7 +34,9 @@ export function drawDiagram(container, layout, qubits) {
       continue;
     }
     const isInput = g.angle.source === "input";
-    root.append(svg("rect", { class: isInput ? "box input" : "box", x: x(g.column) - 19, y: y(g.qubit) - 11, width: 38, height: 22, rx: 3 }));
+    root.append(
+      svg("rect", { class: isInput ? "box input" : "box", x: x(g.column) - 19, y: y(g.qubit) - 11, width: 38, height: 22, rx: 3 }),
+    );
     const name = isInput ? `x${g.angle.index}` : `θ${g.angle.index}`;
     root.append(svg("text", { class: "label", x: x(g.column), y: y(g.qubit) }, `R${g.axis.toLowerCase()}`));
     const value = svg("text", { class: "value", x: x(g.column), y: y(g.qubit) + 21, "data-angle": name }, name);

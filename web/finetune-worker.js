@@ -36,7 +36,7 @@ async function loop() {
   if (tuner) sendCheckpoint(true);
 }
 
-onmessage = async ({ data }) => {
+self.onmessage = async ({ data }) => {
   try {
     if (data.type === "start") {
       await init();

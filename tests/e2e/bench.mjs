@@ -3,7 +3,7 @@
 // screen, preprocessing, the forward pass, every panel). Prints JSON lines like `train bench`.
 // Run with nothing else busy: `node tests/e2e/bench.mjs` (after scripts/build-web); with
 // `--profile` it also prints where the time goes (the functions with the most self time).
-import { serveWeb, launchChromium, openPlayground } from "./harness.mjs";
+import { launchChromium, openPlayground, serveWeb } from "./harness.mjs";
 
 const FRAMES = 300;
 const PROFILE = process.argv.includes("--profile");
@@ -18,7 +18,10 @@ function selfTimes(profile, top = 20) {
     const name = `${functionName || "(anonymous)"} ${url.split("/").pop()}`.trim();
     byName.set(name, (byName.get(name) ?? 0) + profile.timeDeltas[i]);
   });
-  return [...byName].sort((a, b) => b[1] - a[1]).slice(0, top).map(([name, t]) => ({ name, percent: +((100 * t) / total).toFixed(1) }));
+  return [...byName]
+    .sort((a, b) => b[1] - a[1])
+    .slice(0, top)
+    .map(([name, t]) => ({ name, percent: +((100 * t) / total).toFixed(1) }));
 }
 const server = await serveWeb();
 const browser = await launchChromium();
@@ -47,7 +50,16 @@ try {
     const sorted = [...ms.slice(20)].sort((a, b) => a - b);
     const at = (p) => sorted[Math.min(sorted.length - 1, Math.floor(p * sorted.length))];
     const mean = sorted.reduce((s, v) => s + v, 0) / sorted.length;
-    console.log(JSON.stringify({ name: "page_frame", game, frames: sorted.length, mean_ms: +mean.toFixed(3), median_ms: +at(0.5).toFixed(3), p90_ms: +at(0.9).toFixed(3) }));
+    console.log(
+      JSON.stringify({
+        name: "page_frame",
+        game,
+        frames: sorted.length,
+        mean_ms: +mean.toFixed(3),
+        median_ms: +at(0.5).toFixed(3),
+        p90_ms: +at(0.9).toFixed(3),
+      }),
+    );
     if (cdp) {
       const { profile } = await cdp.send("Profiler.stop");
       for (const entry of selfTimes(profile)) console.log(JSON.stringify({ name: "page_profile", game, ...entry }));

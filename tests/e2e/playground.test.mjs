@@ -1,13 +1,14 @@
 // The playground as a user meets it: web/ served on localhost, Debian's Chromium driven by
 // playwright-core. The Q-values on the page are checked against the numbers the native trainer
 // stored in the bundled recording, read here without the page's help.
-import { test, before, after } from "node:test";
+
 import assert from "node:assert/strict";
-import { readFile, mkdir } from "node:fs/promises";
-import { gunzipSync, gzipSync } from "node:zlib";
+import { mkdir, readFile } from "node:fs/promises";
 import { join } from "node:path";
+import { after, before, test } from "node:test";
 import { fileURLToPath } from "node:url";
-import { WEB, serveWeb, launchChromium, checkpointTensor } from "./harness.mjs";
+import { gunzipSync, gzipSync } from "node:zlib";
+import { checkpointTensor, launchChromium, serveWeb, WEB } from "./harness.mjs";
 
 const OUT = fileURLToPath(new URL("../../target/e2e/", import.meta.url));
 
@@ -39,7 +40,14 @@ async function shownQ() {
 }
 
 async function goTo(step) {
-  await page.$eval("#scrub", (el, s) => { el.value = String(s); el.dispatchEvent(new Event("input")); }, step);
+  await page.$eval(
+    "#scrub",
+    (el, s) => {
+      el.value = String(s);
+      el.dispatchEvent(new Event("input"));
+    },
+    step,
+  );
   await page.waitForFunction((s) => document.body.dataset.step === String(s), step);
 }
 
@@ -66,7 +74,9 @@ test("the page shows the native model's Q-values on every frame it replays", asy
     await goTo(step);
     const shown = await shownQ();
     assert.equal(shown.length, 3);
-    shown.forEach((v, a) => assert.ok(Math.abs(v - native.q(step, a)) <= 1e-4, `step ${step} action ${a}: page ${v}, native ${native.q(step, a)}`));
+    shown.forEach((v, a) => {
+      assert.ok(Math.abs(v - native.q(step, a)) <= 1e-4, `step ${step} action ${a}: page ${v}, native ${native.q(step, a)}`);
+    });
   }
   const maxDiff = Number(await page.getAttribute("#q-bars", "data-max-diff"));
   assert.ok(maxDiff <= 1e-4, `unrounded difference ${maxDiff}`);
@@ -75,33 +85,50 @@ test("the page shows the native model's Q-values on every frame it replays", asy
   assert.equal(await page.textContent("#latent-scale"), extent.toFixed(2));
   // The diagram shows the angles the simulation gets: the model's θ and the frame's latent features.
   const theta = await checkpointTensor(join(WEB, "assets", "pong.safetensors"), "pqc.theta");
-  const labels = await page.$$eval("#diagram text[data-angle]", (els) => Object.fromEntries(els.map((e) => [e.dataset.angle, e.textContent])));
-  theta.forEach((t, j) => assert.equal(labels[`θ${j}`], t.toFixed(2), `the diagram's θ${j}`));
+  const labels = await page.$$eval("#diagram text[data-angle]", (els) =>
+    Object.fromEntries(els.map((e) => [e.dataset.angle, e.textContent])),
+  );
+  theta.forEach((t, j) => {
+    assert.equal(labels[`θ${j}`], t.toFixed(2), `the diagram's θ${j}`);
+  });
   const bloch = await page.$$eval("#bloch figcaption", (els) => els.map((e) => Number(e.dataset.z)));
   assert.equal(bloch.length, 4);
-  bloch.forEach((z) => assert.ok(Math.abs(z) <= 1));
+  bloch.forEach((z) => {
+    assert.ok(Math.abs(z) <= 1);
+  });
 });
 
 // What the conv panel's canvases show: grey pixels are map cells (the gaps between tiles are bluish).
 async function convPixels() {
-  return page.$$eval("canvas.conv", (canvases) => canvases.map((c) => {
-    const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
-    const cells = [];
-    for (let p = 0; p < d.length; p += 4) if (d[p] === d[p + 1] && d[p + 1] === d[p + 2]) cells.push(d[p]);
-    return { layer: c.dataset.layer, width: c.width, height: c.height, cells, caption: c.nextElementSibling.textContent };
-  }));
+  return page.$$eval("canvas.conv", (canvases) =>
+    canvases.map((c) => {
+      const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
+      const cells = [];
+      for (let p = 0; p < d.length; p += 4) if (d[p] === d[p + 1] && d[p + 1] === d[p + 2]) cells.push(d[p]);
+      return { layer: c.dataset.layer, width: c.width, height: c.height, cells, caption: c.nextElementSibling.textContent };
+    }),
+  );
 }
 
 test("the conv panel draws every feature map of every layer on each frame", async () => {
   await goTo(60);
   const shown = await convPixels();
-  const layers = [["conv1", 32, 20], ["conv2", 64, 9], ["conv3", 64, 7]];
-  assert.deepEqual(shown.map((m) => m.layer), layers.map(([name]) => name));
+  const layers = [
+    ["conv1", 32, 20],
+    ["conv2", 64, 9],
+    ["conv3", 64, 7],
+  ];
+  assert.deepEqual(
+    shown.map((m) => m.layer),
+    layers.map(([name]) => name),
+  );
   for (const [[name, channels, side], map] of layers.map((l, i) => [l, shown[i]])) {
     const rows = Math.ceil(channels / 8);
     assert.deepEqual([map.width, map.height], [8 * (side + 1) - 1, rows * (side + 1) - 1], name);
     assert.equal(map.cells.length, channels * side * side, `${name}: one cell per value`);
-    const caption = map.caption.match(new RegExp(`^${name}: ${channels} maps of ${side}×${side} · (\\d+)% above zero · largest ([\\d.e+-]+)$`));
+    const caption = map.caption.match(
+      new RegExp(`^${name}: ${channels} maps of ${side}×${side} · (\\d+)% above zero · largest ([\\d.e+-]+)$`),
+    );
     assert.ok(caption, `${name} caption: ${map.caption}`);
     // The largest value is white; a lit cell is a value above zero (one below 1/510² of the largest rounds to black).
     assert.equal(Math.max(...map.cells), 255, name);
@@ -130,7 +157,9 @@ test("a closed panel is skipped, and shows the current frame when opened again",
   // The toggle event that redraws the panel comes after `open` is set: wait for the drawing itself.
   await page.waitForFunction(() => document.getElementById("panel-q").dataset.drawnStep === "32");
   const shown = await shownQ();
-  shown.forEach((v, a) => assert.ok(Math.abs(v - native.q(32, a)) <= 1e-4, `step 32 action ${a}: page ${v}, native ${native.q(32, a)}`));
+  shown.forEach((v, a) => {
+    assert.ok(Math.abs(v - native.q(32, a)) <= 1e-4, `step 32 action ${a}: page ${v}, native ${native.q(32, a)}`);
+  });
 });
 
 test("the other game loads with its own model and recording", async () => {
@@ -139,7 +168,9 @@ test("the other game loads with its own model and recording", async () => {
   await page.waitForFunction(() => document.getElementById("status").textContent.startsWith("breakout"));
   await goTo(7);
   const shown = await shownQ();
-  shown.forEach((v, a) => assert.ok(Math.abs(v - native.q(7, a)) <= 1e-4, `breakout step 7 action ${a}`));
+  shown.forEach((v, a) => {
+    assert.ok(Math.abs(v - native.q(7, a)) <= 1e-4, `breakout step 7 action ${a}`);
+  });
   await page.selectOption("#game", "pong");
   await page.waitForFunction(() => document.getElementById("status").textContent.startsWith("pong"));
 });
@@ -189,7 +220,9 @@ test("the Q-value surfaces draw one map per action", async () => {
   await page.click("#panel-surface > summary");
   await page.click("#surface-go");
   // A long episode takes a while to average: the page counts the steps as it goes.
-  await page.waitForFunction(() => /averaging the conv features over the episode: [1-9][\d,]* of [\d,]+ steps/.test(document.getElementById("surface-status").textContent));
+  await page.waitForFunction(() =>
+    /averaging the conv features over the episode: [1-9][\d,]* of [\d,]+ steps/.test(document.getElementById("surface-status").textContent),
+  );
   assert.equal(await page.$eval("#surface-go", (b) => b.disabled), true);
   await page.waitForFunction(() => document.querySelectorAll("#surfaces canvas").length === 3, null, { timeout: 60_000 });
   assert.equal(await page.textContent("#surface-status"), "");
@@ -204,7 +237,11 @@ test("a damaged, foreign or oversized file is refused with a message that names 
   const recording = await readFile(join(WEB, "assets", "pong.qrlrec"));
   const bomb = gzipSync(Buffer.alloc(300 * 2 ** 20)); // 300 KB that unpack to 300 MiB
   const damaged = [
-    ["half.safetensors", checkpoint.subarray(0, checkpoint.length / 2), /half\.safetensors: not a readable checkpoint \(truncated or corrupt safetensors\)/],
+    [
+      "half.safetensors",
+      checkpoint.subarray(0, checkpoint.length / 2),
+      /half\.safetensors: not a readable checkpoint \(truncated or corrupt safetensors\)/,
+    ],
     ["notes.txt", Buffer.from("hello, not a model"), /notes\.txt is neither a checkpoint \(\.safetensors\) nor a recording \(\.qrlrec\)/],
     ["half.qrlrec", recording.subarray(0, recording.length / 2), /half\.qrlrec looks gzip-compressed but does not decompress/],
     ["bomb.qrlrec", bomb, /bomb\.qrlrec unpacks to more than 256 MiB/],
@@ -216,17 +253,29 @@ test("a damaged, foreign or oversized file is refused with a message that names 
     assert.match(await page.textContent("#status"), /Not loaded: .*unchanged/);
     assert.match(await page.textContent("#status"), message);
     assert.deepEqual(await shownQ(), before);
-    await page.evaluate((s) => { const el = document.getElementById("status"); el.textContent = s; el.classList.remove("error"); }, status);
+    await page.evaluate((s) => {
+      const el = document.getElementById("status");
+      el.textContent = s;
+      el.classList.remove("error");
+    }, status);
   }
 });
 
 test("a checkpoint and a recording dropped together replace the pair", async () => {
-  const files = await Promise.all(["breakout.safetensors", "breakout.qrlrec"].map(async (name) => ({ name, mimeType: "application/octet-stream", buffer: await readFile(join(WEB, "assets", name)) })));
+  const files = await Promise.all(
+    ["breakout.safetensors", "breakout.qrlrec"].map(async (name) => ({
+      name,
+      mimeType: "application/octet-stream",
+      buffer: await readFile(join(WEB, "assets", name)),
+    })),
+  );
   await page.setInputFiles("#files", files);
   await page.waitForFunction(() => document.getElementById("status").textContent.startsWith("breakout"));
   await goTo(3);
   const native = await nativeRecording("breakout.qrlrec");
-  (await shownQ()).forEach((v, a) => assert.ok(Math.abs(v - native.q(3, a)) <= 1e-4, `breakout step 3 action ${a}`));
+  (await shownQ()).forEach((v, a) => {
+    assert.ok(Math.abs(v - native.q(3, a)) <= 1e-4, `breakout step 3 action ${a}`);
+  });
   await page.selectOption("#game", "pong");
   await page.waitForFunction(() => document.getElementById("status").textContent.startsWith("pong"));
 });

@@ -1,0 +1,102 @@
+// The network's panels: each conv layer's feature maps and the Q-values of the actions.
+import { $, ACTION_COLOURS } from "../dom.js";
+
+// Each layer's maps as a grid of tiles, 8 to a row, one pixel apart.
+const convViews = new Map(
+  [...document.querySelectorAll("canvas.conv")].map((c) => [c.dataset.layer, { canvas: c, ctx: c.getContext("2d"), image: null }]),
+);
+const CONV_COLUMNS = 8;
+const CONV_GAP = [216, 221, 230]; // the colour between tiles
+
+export function drawConvMaps(maps) {
+  for (const { name, height, width, channels, values, max, active, channel_max } of maps) {
+    const view = convViews.get(name);
+    if (!view) continue;
+    Object.assign(view, { name, height, width, channels, channelMax: channel_max });
+    const rows = Math.ceil(channels / CONV_COLUMNS);
+    const [w, h] = [CONV_COLUMNS * (width + 1) - 1, rows * (height + 1) - 1];
+    if (view.image?.width !== w || view.image?.height !== h) {
+      view.canvas.width = w;
+      view.canvas.height = h;
+      view.image = new ImageData(w, h);
+      const data = view.image.data;
+      for (let p = 0; p < w * h; p++) data.set([...CONV_GAP, 255], 4 * p);
+    }
+    const data = view.image.data;
+    // The square root lifts the many weak values out of the black that a few strong ones would leave them in.
+    const scale = max > 0 ? 1 / max : 0;
+    for (let c = 0; c < channels; c++) {
+      const left = (c % CONV_COLUMNS) * (width + 1);
+      const top = Math.floor(c / CONV_COLUMNS) * (height + 1);
+      for (let y = 0; y < height; y++) {
+        for (let x = 0; x < width; x++) {
+          const v = 255 * Math.sqrt(values[(y * width + x) * channels + c] * scale);
+          const p = 4 * ((top + y) * w + left + x);
+          data[p] = data[p + 1] = data[p + 2] = v;
+        }
+      }
+    }
+    view.ctx.putImageData(view.image, 0, 0);
+    const caption = `${name}: ${channels} maps of ${height}×${width} · ${(100 * active).toFixed(0)}% above zero · largest ${max.toPrecision(3)}`;
+    const figcaption = view.canvas.nextElementSibling;
+    if (figcaption.textContent !== caption) figcaption.textContent = caption;
+  }
+}
+
+// Pointing at a tile names its map and its largest value on this frame.
+export function bindConvHover() {
+  for (const view of convViews.values()) {
+    view.canvas.addEventListener("mousemove", (e) => {
+      if (!view.channelMax) return;
+      const rect = view.canvas.getBoundingClientRect();
+      const x = ((e.clientX - rect.left) / rect.width) * view.canvas.width;
+      const y = ((e.clientY - rect.top) / rect.height) * view.canvas.height;
+      const c = Math.floor(y / (view.height + 1)) * CONV_COLUMNS + Math.floor(x / (view.width + 1));
+      view.canvas.title =
+        c < view.channels
+          ? `${view.name} map ${c}: largest ${view.channelMax[c].toPrecision(3)} on this frame${view.channelMax[c] > 0 ? "" : " (dead here)"}`
+          : "";
+    });
+  }
+}
+
+function qRow(a) {
+  const row = document.createElement("div");
+  row.className = "qrow";
+  const label = document.createElement("span");
+  const bar = document.createElement("div");
+  bar.className = "bar";
+  const fill = document.createElement("span");
+  fill.style.background = ACTION_COLOURS[a % ACTION_COLOURS.length];
+  bar.append(fill);
+  const number = document.createElement("output");
+  number.className = "q-value";
+  number.dataset.action = String(a);
+  const tags = document.createElement("span");
+  tags.className = "tags";
+  row.append(label, bar, number, tags);
+  return row;
+}
+
+// The model's Q-values beside the ones the native trainer recorded; `fineTuneUpdates` > 0 says
+// the shown model is no longer the recorded one.
+export function drawQ(analysis, recorded, actionNames, fineTuneUpdates) {
+  const container = $("q-bars");
+  const q = analysis.q;
+  if (container.children.length !== q.length) container.replaceChildren(...q.map((_, a) => qRow(a)));
+  const scale = Math.max(...q.map(Math.abs), ...recorded.q.map(Math.abs), 1e-6);
+  q.forEach((value, a) => {
+    const [label, bar, number, tags] = container.children[a].children;
+    if (label.textContent !== actionNames[a]) label.textContent = actionNames[a];
+    bar.firstChild.style.left = `${50 + Math.min(0, value / scale) * 50}%`;
+    bar.firstChild.style.width = `${(Math.abs(value) / scale) * 50}%`;
+    number.value = value.toFixed(5);
+    tags.textContent = [a === analysis.greedy ? "greedy" : "", a === recorded.action ? "taken" : ""].filter(Boolean).join(" · ");
+  });
+  const diff = Math.max(...q.map((v, a) => Math.abs(v - recorded.q[a])));
+  container.dataset.maxDiff = String(diff);
+  $("q-parity").textContent =
+    fineTuneUpdates > 0
+      ? `fine-tuned model (${fineTuneUpdates} updates); the native model recorded ${recorded.q.map((v) => v.toFixed(4)).join(", ")}`
+      : `the native trainer recorded ${recorded.q.map((v) => v.toFixed(5)).join(", ")}: largest difference ${diff.toExponential(1)}`;
+}
