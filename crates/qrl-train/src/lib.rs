@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod circuit_cmd;
 pub mod config;
+pub mod csv_file;
 pub mod eval;
 pub mod flags;
 #[allow(unsafe_code)]

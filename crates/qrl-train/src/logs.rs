@@ -4,11 +4,10 @@
 //! Rows are appended and flushed one by one, so a killed run loses no logged row; on resume the
 //! tables are cut back to the checkpoint's step, and the resumed run writes the rest again.
 
+use crate::csv_file::{to_csv, Appender, CsvFile};
 use crate::tensorboard::Events;
-use anyhow::{Context, Result};
-use std::fs::{File, OpenOptions};
-use std::io::{BufRead, BufReader, Write};
-use std::path::{Path, PathBuf};
+use anyhow::{bail, Result};
+use std::path::Path;
 
 /// `episodes.csv`'s columns, a row per episode.
 pub const EPISODE_COLUMNS: [&str; 8] = ["episode", "env_step", "return", "length", "epsilon", "mean_10", "mean_100", "wall_time"];
@@ -67,12 +66,9 @@ pub fn truncate_tables(dir: &Path, step: u64) -> Result<[usize; TABLES.len()]> {
     Ok(kept)
 }
 
-/// A CSV file whose first column is the environment step.
+/// A table of the run folder: rows appended to a CSV file whose header is the trainer's.
 #[derive(Debug)]
-pub struct Table {
-    path: PathBuf,
-    file: File,
-}
+pub struct Table(Appender);
 
 impl Table {
     /// Opens `path` for appending, writing `header` if the file is new. A table an older trainer
@@ -81,101 +77,77 @@ impl Table {
     /// table; a column `header` lacks is an error rather than lost.
     pub fn open(path: &Path, header: &[&str]) -> Result<Self> {
         // A file a killed session left empty is as good as none.
-        let new = std::fs::metadata(path).map_or(true, |m| m.len() == 0);
-        if !new {
+        if std::fs::metadata(path).is_ok_and(|m| m.len() > 0) {
             migrate(path, header)?;
         }
-        let mut file = OpenOptions::new().create(true).append(true).open(path).with_context(|| format!("opening {}", path.display()))?;
-        if new {
-            writeln!(file, "{}", header.join(",")).with_context(|| format!("writing {}", path.display()))?;
-        }
-        Ok(Self { path: path.to_path_buf(), file })
+        Ok(Self(Appender::open(path, header)?))
     }
 
     pub fn row(&mut self, values: &[String]) -> Result<()> {
-        writeln!(self.file, "{}", values.join(",")).with_context(|| format!("writing {}", self.path.display()))?;
-        self.file.flush()?;
-        Ok(())
+        self.0.row(values)
     }
 }
 
 /// Rewrites the non-empty table at `path` under `header` if its own header is another (see `Table::open`).
 fn migrate(path: &Path, header: &[&str]) -> Result<()> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut lines = text.lines();
-    let old: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    if old == header {
+    let table = CsvFile::read(path)?;
+    if table.header == header {
         return Ok(());
     }
-    let position = |name: &str| old.iter().position(|c| *c == name);
-    if let Some(lost) = old.iter().find(|c| !header.contains(c)) {
-        anyhow::bail!(
+    if let Some(lost) = table.header.iter().find(|c| !header.contains(&c.as_str())) {
+        bail!(
             "{} has a column \"{lost}\" this trainer does not write (its columns: {}; this trainer's: {}): \
              resume it with the trainer that started it",
             path.display(),
-            old.join(","),
+            table.header.join(","),
             header.join(",")
         );
     }
-    let mut out = format!("{}\n", header.join(","));
-    for (i, line) in lines.enumerate() {
-        let cells: Vec<&str> = line.split(',').collect();
-        if cells.len() != old.len() {
-            anyhow::bail!("{} line {}: {} values under {} columns", path.display(), i + 2, cells.len(), old.len());
-        }
-        let row: Vec<&str> = header.iter().map(|name| position(name).map_or("", |k| cells[k])).collect();
-        out.push_str(&row.join(","));
-        out.push('\n');
-    }
-    crate::persist::write_atomic(path, out.as_bytes())
+    table.check_widths()?;
+    let columns: Vec<Option<usize>> = header.iter().map(|name| table.header.iter().position(|c| c == name)).collect();
+    let rows = table.rows.iter().map(|row| columns.iter().map(|k| k.map_or("", |k| &row.cells[k])).collect());
+    crate::persist::write_atomic(path, &to_csv(header, rows))
 }
 
-/// The values of the columns `names`, one per row each, in one pass over the table (none when the
-/// table is not there; an empty cell is NaN).
+/// The values of the columns `names`, one per row each (none when the table is not there; an
+/// empty cell is NaN).
 pub fn read_columns<const N: usize>(path: &Path, names: [&str; N]) -> Result<[Vec<f64>; N]> {
     let mut values = std::array::from_fn(|_| Vec::new());
     if !path.exists() {
         return Ok(values);
     }
-    let reader = BufReader::new(File::open(path).with_context(|| format!("reading {}", path.display()))?);
-    let mut lines = reader.lines();
-    let header = lines.next().transpose()?.unwrap_or_default();
-    let mut columns = [0; N];
-    for (column, name) in columns.iter_mut().zip(names) {
-        *column = header.split(',').position(|c| c == name).with_context(|| format!("{} has no column {name}", path.display()))?;
-    }
-    for (i, line) in lines.enumerate() {
-        let line = line?;
-        let cells: Vec<&str> = line.split(',').collect();
-        for ((values, &column), name) in values.iter_mut().zip(&columns).zip(names) {
-            let cell = cells.get(column).copied().unwrap_or("");
-            values.push(if cell.is_empty() {
-                f64::NAN
-            } else {
-                cell.parse().with_context(|| format!("{} line {}: {name} is {cell:?}, not a number", path.display(), i + 2))?
-            });
+    let table = CsvFile::read(path)?;
+    let columns = names.map(|name| table.column(name));
+    for (values, column) in values.iter_mut().zip(columns) {
+        let column = column?;
+        for row in &table.rows {
+            values.push(table.number(row, column)?.unwrap_or(f64::NAN));
         }
     }
     Ok(values)
 }
 
-/// Keeps the header and the rows whose `step_column` is at most `step`; returns how many rows remain.
+/// Keeps the header and the whole rows whose `step_column` is at most `step` (a row a killed
+/// session left half-written goes too); returns how many rows remain.
 pub fn truncate_after(path: &Path, step_column: usize, step: u64) -> Result<usize> {
     if !path.exists() {
         return Ok(0);
     }
-    let reader = BufReader::new(File::open(path).with_context(|| format!("reading {}", path.display()))?);
-    let mut kept = Vec::new();
-    for (i, line) in reader.lines().enumerate() {
-        let line = line?;
-        let keep = i == 0 || line.split(',').nth(step_column).and_then(|v| v.parse::<u64>().ok()).is_some_and(|s| s <= step);
-        if keep {
-            kept.push(line);
-        }
+    let table = CsvFile::read(path)?;
+    if table.header.is_empty() {
+        return Ok(0); // a file a killed session left empty
     }
-    let text = kept.iter().map(|l| format!("{l}\n")).collect::<String>();
-    crate::persist::write_atomic(path, text.as_bytes())?;
-    Ok(kept.len().saturating_sub(1))
+    let kept: Vec<Vec<&str>> = table
+        .rows
+        .iter()
+        .filter(|row| row.cells.len() == table.header.len())
+        .filter(|row| row.cells.get(step_column).and_then(|v| v.parse::<u64>().ok()).is_some_and(|s| s <= step))
+        .map(|row| row.cells.iter().collect())
+        .collect();
+    let count = kept.len();
+    let header: Vec<&str> = table.header.iter().map(String::as_str).collect();
+    crate::persist::write_atomic(path, &to_csv(&header, kept))?;
+    Ok(count)
 }
 
 #[cfg(test)]
@@ -211,6 +183,13 @@ mod tests {
         }
         assert_eq!(truncate_after(&path, 1, 300).unwrap(), 2);
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "episode,env_step\n1,100\n2,250\n");
+        // A row a killed session cut short goes, though its step would be kept.
+        std::fs::write(&path, "episode,env_step,return\n1,100,-21\n2,250").unwrap();
+        assert_eq!(truncate_after(&path, 1, 300).unwrap(), 1);
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "episode,env_step,return\n1,100,-21\n");
+        std::fs::write(&path, "").unwrap();
+        assert_eq!(truncate_after(&path, 1, 300).unwrap(), 0);
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "", "an empty file stays empty");
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //! own in `results/paper/`) can be drawn under them, dashed. `--latent` draws the other figure
 //! of training the paper shows, the latent features' distributions (see `plot_latent`).
 
+use crate::csv_file::CsvFile;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use plotters::prelude::*;
@@ -76,26 +77,21 @@ impl Reference {
 }
 
 fn read_reference(path: &Path) -> Result<Reference> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').map(str::trim).collect();
+    let table = CsvFile::read(path)?;
+    let header: Vec<&str> = table.header.iter().map(String::as_str).collect();
     if !matches!(header[..], ["env_step", "mean"] | ["env_step", "mean", "sd"]) {
         bail!(
             "{}: a reference curve's first line must be `env_step,mean` or `env_step,mean,sd`, found {:?}",
             path.display(),
-            header.join(",")
+            table.header.join(",")
         );
     }
-    let mut points = Vec::new();
-    for (i, line) in lines.enumerate() {
-        let cells: Option<Vec<f64>> = line.split(',').map(|v| v.trim().parse::<f64>().ok().filter(|v| v.is_finite())).collect();
-        match cells {
-            Some(c) if c.len() == header.len() && points.last().is_some_and(|p: &(f64, f64, f64)| c[0] <= p.0) => {
-                bail!("{} line {}: env_step {} does not follow the previous one; the steps must increase", path.display(), i + 2, c[0])
-            }
-            Some(c) if c.len() == header.len() => points.push((c[0], c[1], c.get(2).copied().unwrap_or(0.0))),
-            _ => bail!("{} line {}: expected {} finite numbers, found {line:?}", path.display(), i + 2, header.len()),
+    let mut points: Vec<(f64, f64, f64)> = Vec::new();
+    for (line, c) in table.finite_rows(&format!("{} finite numbers", table.header.len()))? {
+        if points.last().is_some_and(|p| c[0] <= p.0) {
+            bail!("{} line {line}: env_step {} does not follow the previous one; the steps must increase", path.display(), c[0]);
         }
+        points.push((c[0], c[1], c.get(2).copied().unwrap_or(0.0)));
     }
     if points.is_empty() {
         bail!("{}: the reference curve has no points", path.display());
@@ -114,15 +110,13 @@ struct Curve {
 
 fn read_run(dir: &Path) -> Result<Curve> {
     let config = crate::config::TrainConfig::read_run(dir)?;
-    let csv_path = dir.join("episodes.csv");
-    let csv = std::fs::read_to_string(&csv_path).with_context(|| format!("reading {}", csv_path.display()))?;
+    let table = CsvFile::read(&dir.join("episodes.csv"))?;
+    let (step, ret) = (table.column("env_step")?, table.column("return")?);
     let mut episodes = Vec::new();
-    for (i, line) in csv.lines().enumerate().skip(1) {
-        let cells: Vec<&str> = line.split(',').collect();
-        let parse = |k: usize| cells.get(k).and_then(|v| v.parse::<f64>().ok());
-        match (parse(1), parse(2)) {
+    for row in &table.rows {
+        match (table.number(row, step)?, table.number(row, ret)?) {
             (Some(step), Some(ret)) => episodes.push((step, ret)),
-            _ => bail!("{} line {}: expected env_step and return in columns 2 and 3", csv_path.display(), i + 1),
+            _ => bail!("{} line {}: an episode needs its env_step and return", table.path().display(), row.line),
         }
     }
     Ok(Curve {

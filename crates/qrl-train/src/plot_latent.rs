@@ -4,6 +4,7 @@
 //! do not. Boxes are drawn as matplotlib draws them (the paper's figure was made with it; see
 //! [`BoxStats`]).
 
+use crate::csv_file::CsvFile;
 use anyhow::{bail, Context, Result};
 use plotters::prelude::*;
 use qrl_core::stats::BoxStats;
@@ -23,28 +24,20 @@ fn read_samples(dir: &Path) -> Result<Samples> {
     let path = dir.join("latent.csv");
     if !path.exists() {
         bail!(
-            "{} has no latent.csv: a run writes it from this version of the trainer on, and a mnih model has no latent features",
+            "{} has no latent.csv: a mnih model has no latent features, and a run writes the first row at step latent_every",
             dir.display()
         );
     }
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    if header.first() != Some(&"env_step") || header.len() < 2 {
-        bail!("{}: the first line must be env_step,latent_0,latent_1,…, found {:?}", path.display(), header.join(","));
+    let table = CsvFile::read(&path)?;
+    if table.header.first().map(String::as_str) != Some("env_step") || table.header.len() < 2 {
+        bail!("{}: the first line must be env_step,latent_0,latent_1,…, found {:?}", path.display(), table.header.join(","));
     }
-    let mut features = vec![Vec::new(); header.len() - 1];
+    let mut features = vec![Vec::new(); table.header.len() - 1];
     let mut steps: Option<(u64, u64)> = None;
-    for (i, line) in lines.enumerate() {
-        let cells: Option<Vec<f64>> = line.split(',').map(|v| v.parse::<f64>().ok().filter(|v| v.is_finite())).collect();
-        match cells {
-            Some(cells) if cells.len() == header.len() => {
-                let step = cells[0] as u64;
-                steps = Some((steps.map_or(step, |(first, _)| first), step));
-                features.iter_mut().zip(&cells[1..]).for_each(|(f, &v)| f.push(v));
-            }
-            _ => bail!("{} line {}: expected {} finite numbers, found {line:?}", path.display(), i + 2, header.len()),
-        }
+    for (_, cells) in table.finite_rows(&format!("{} finite numbers", table.header.len()))? {
+        let step = cells[0] as u64;
+        steps = Some((steps.map_or(step, |(first, _)| first), step));
+        features.iter_mut().zip(&cells[1..]).for_each(|(f, &v)| f.push(v));
     }
     let Some(steps) = steps else {
         bail!("{}: no samples yet (one is written every {} steps)", path.display(), config.latent_every);
@@ -58,18 +51,14 @@ const COLOURS: [RGBColor; 4] = [RGBColor(46, 125, 174), RGBColor(107, 84, 138), 
 /// Published boxes (as `results/paper/latent-hybrid.csv`, read from the paper's tex): a CSV of
 /// `feature,q1,median,q3,whisker_low,whisker_high`, one row per feature in order.
 pub fn read_reference(path: &Path) -> Result<Vec<BoxStats>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut lines = text.lines();
-    let header = lines.next().unwrap_or_default();
-    if header != "feature,q1,median,q3,whisker_low,whisker_high" {
-        bail!(
-            "{}: the first line of a box reference must be `feature,q1,median,q3,whisker_low,whisker_high`, found {header:?}",
-            path.display()
-        );
+    const HEADER: [&str; 6] = ["feature", "q1", "median", "q3", "whisker_low", "whisker_high"];
+    let table = CsvFile::read(path)?;
+    if table.header != HEADER {
+        bail!("{}: the first line of a box reference must be `{}`, found {:?}", path.display(), HEADER.join(","), table.header.join(","));
     }
     let mut boxes = Vec::new();
-    for (i, line) in lines.enumerate() {
-        let cells: Option<Vec<f64>> = line.split(',').map(|v| v.parse::<f64>().ok().filter(|v| v.is_finite())).collect();
+    for row in &table.rows {
+        let cells: Option<Vec<f64>> = row.cells.iter().map(|v| v.parse::<f64>().ok().filter(|v| v.is_finite())).collect();
         match cells.as_deref() {
             Some(&[feature, q1, median, q3, whisker_low, whisker_high])
                 if feature == boxes.len() as f64 && whisker_low <= q1 && q1 <= median && median <= q3 && q3 <= whisker_high =>
@@ -77,10 +66,11 @@ pub fn read_reference(path: &Path) -> Result<Vec<BoxStats>> {
                 boxes.push(BoxStats { q1, median, q3, whisker_low, whisker_high, outliers: Vec::new() })
             }
             _ => bail!(
-                "{} line {}: expected feature {} and five ordered numbers (whisker_low <= q1 <= median <= q3 <= whisker_high), found {line:?}",
+                "{} line {}: expected feature {} and five ordered numbers (whisker_low <= q1 <= median <= q3 <= whisker_high), found {:?}",
                 path.display(),
-                i + 2,
-                boxes.len()
+                row.line,
+                boxes.len(),
+                row.text()
             ),
         }
     }
