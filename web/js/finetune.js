@@ -2,27 +2,9 @@
 // transitions, from the trainer's hyperparameters (dqnDefaults), which the worker checks as the
 // trainer does.
 import { $ } from "./dom.js";
+import { drawLineChart } from "./panels/chart.js";
 
-function drawChart(canvas, values) {
-  const ctx = canvas.getContext("2d");
-  ctx.clearRect(0, 0, canvas.width, canvas.height);
-  if (values.length < 2) return;
-  const lo = Math.min(...values);
-  const hi = Math.max(...values);
-  ctx.strokeStyle = "#2b7bd6";
-  ctx.beginPath();
-  values.forEach((v, k) => {
-    const x = (k / (values.length - 1)) * canvas.width;
-    const y = canvas.height - 4 - ((v - lo) / (hi - lo || 1)) * (canvas.height - 16);
-    if (k === 0) ctx.moveTo(x, y);
-    else ctx.lineTo(x, y);
-  });
-  ctx.stroke();
-  ctx.fillStyle = "#5c6475";
-  ctx.font = "10px sans-serif";
-  ctx.fillText(hi.toPrecision(3), 2, 10);
-  ctx.fillText(lo.toPrecision(3), 2, canvas.height - 2);
-}
+const drawChart = (canvas, values) => drawLineChart(canvas, [{ colour: "#2b7bd6", length: values.length, value: (k) => values[k] }]);
 
 // `groups`: the trainer's learning-rate groups; `defaults`: its DQN hyperparameters;
 // `source()`: the {modelBytes, recordingBytes} to fine-tune; `onModel(bytes, final)`: takes

@@ -104,19 +104,25 @@ pub struct Step {
     pub done: bool,
 }
 
+/// The parts of a saved environment: what [`EnvState::new`] checks and [`EnvState::parts`] gives.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvParts {
+    pub game: Game,
+    /// The emulator's system state as ALE serialises it.
+    pub emulator: Vec<u8>,
+    pub previous_screen: Vec<u8>,
+    pub screen: Vec<u8>,
+    pub frame: Vec<u8>,
+    pub lives: i32,
+    /// Not reset since the emulator was made.
+    pub fresh: bool,
+}
+
 /// A snapshot of an environment, from [`AtariEnv::save_state`] or checked by [`EnvState::new`]:
 /// either way its screens have their sizes and its emulator bytes are a state of its game's ROM
 /// in the layout ALE writes, so [`AtariEnv::restore_state`] can hand them to ALE.
 #[derive(Debug, Clone, PartialEq)]
-pub struct EnvState {
-    game: Game,
-    emulator: Vec<u8>,
-    previous_screen: Vec<u8>,
-    screen: Vec<u8>,
-    frame: Vec<u8>,
-    lives: i32,
-    fresh: bool,
-}
+pub struct EnvState(EnvParts);
 
 /// What is wrong with the parts of a saved environment; each names the part as
 /// [`EnvState::new`] takes it.
@@ -131,57 +137,30 @@ pub enum EnvStateError {
 }
 
 impl EnvState {
-    /// Checks the parts of a saved environment of `game` (as [`EnvState::emulator`] and the
-    /// other accessors return them): the screens' and the frame's sizes, the emulator bytes'
-    /// layout, and that `lives` is what the emulator says (unless `fresh`, not yet reset).
-    pub fn new(
-        game: Game,
-        emulator: Vec<u8>,
-        previous_screen: Vec<u8>,
-        screen: Vec<u8>,
-        frame: Vec<u8>,
-        lives: i32,
-        fresh: bool,
-    ) -> Result<Self, EnvStateError> {
+    /// Checks the parts of a saved environment: the screens' and the frame's sizes, the emulator
+    /// bytes' layout for the game's ROM, and that `lives` is what the emulator says (unless
+    /// `fresh`, not yet reset).
+    pub fn new(parts: EnvParts) -> Result<Self, EnvStateError> {
         const SCREEN: &str = "a 210x160 screen of palette indices";
         for (part, bytes, expected, what) in [
-            ("previous_screen", &previous_screen, SCREEN_LEN, SCREEN),
-            ("screen", &screen, SCREEN_LEN, SCREEN),
-            ("frame", &frame, FRAME_LEN, "an 84x84 observation frame"),
+            ("previous_screen", &parts.previous_screen, SCREEN_LEN, SCREEN),
+            ("screen", &parts.screen, SCREEN_LEN, SCREEN),
+            ("frame", &parts.frame, FRAME_LEN, "an 84x84 observation frame"),
         ] {
             if bytes.len() != expected {
                 return Err(EnvStateError::Length { part, found: bytes.len(), expected, what });
             }
         }
-        let checked = ale_state::check(&emulator, game).map_err(|problem| EnvStateError::Emulator { game, problem })?;
-        if !fresh && lives != checked.lives {
-            return Err(EnvStateError::Lives { found: lives, expected: checked.lives });
+        let game = parts.game;
+        let checked = ale_state::check(&parts.emulator, game).map_err(|problem| EnvStateError::Emulator { game, problem })?;
+        if !parts.fresh && parts.lives != checked.lives {
+            return Err(EnvStateError::Lives { found: parts.lives, expected: checked.lives });
         }
-        Ok(Self { game, emulator, previous_screen, screen, frame, lives, fresh })
+        Ok(Self(parts))
     }
 
-    pub fn game(&self) -> Game {
-        self.game
-    }
-    /// The emulator's system state as ALE serialises it.
-    pub fn emulator(&self) -> &[u8] {
-        &self.emulator
-    }
-    pub fn previous_screen(&self) -> &[u8] {
-        &self.previous_screen
-    }
-    pub fn screen(&self) -> &[u8] {
-        &self.screen
-    }
-    pub fn frame(&self) -> &[u8] {
-        &self.frame
-    }
-    pub fn lives(&self) -> i32 {
-        self.lives
-    }
-    /// Not reset since the emulator was made.
-    pub fn fresh(&self) -> bool {
-        self.fresh
+    pub fn parts(&self) -> &EnvParts {
+        &self.0
     }
 }
 
@@ -396,7 +375,7 @@ impl AtariEnv {
             ale_sys::deleteState(state);
             bytes
         };
-        EnvState {
+        EnvState(EnvParts {
             game: self.game,
             emulator,
             previous_screen: self.previous_screen.clone(),
@@ -404,11 +383,12 @@ impl AtariEnv {
             frame: self.frame.clone(),
             lives: self.lives,
             fresh: self.fresh,
-        }
+        })
     }
 
     /// Continues from a saved state of an environment of the same game.
     pub fn restore_state(&mut self, state: &EnvState) -> Result<(), EnvError> {
+        let state = state.parts();
         if state.game != self.game {
             return Err(EnvError::OtherGame { found: state.game, expected: self.game });
         }

@@ -18,7 +18,7 @@
 //! Amplitudes are f64 and stored batch-innermost (`re[amplitude * batch + sample]`), so that every
 //! gate is a loop over samples the compiler vectorises. Qubit i is bit i of the basis-state index.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::f64::consts::FRAC_PI_2;
 
 /// Largest circuits offered: 12 qubits is a 4096-amplitude state per sample.
@@ -72,7 +72,7 @@ impl Gate {
 
 /// Expectations and full Jacobians of one sample, with the index conventions of
 /// `tests/data/pqc/README.md`: `theta[i][j] = d<Z_i>/d theta_j`, `inputs[i][k] = d<Z_i>/d x_k`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Jacobians {
     pub expectations: Vec<f64>,
     #[serde(rename = "jacobian_theta")]

@@ -284,58 +284,37 @@ pub mod simd {
                 let mut i = 0;
                 while i < m {
                     let height = mr.min(m - i);
-                    // SAFETY: the asserts above bound every element read and written.
+                    // SAFETY: the asserts above bound every element read and written, and
+                    // (height, nv) is a tile shape of `tile_shape`, which has a kernel instance.
                     unsafe {
                         let a = a.as_ptr().offset(i as isize * rsa + k0 as isize * csa);
                         let b = b.as_ptr().add(k0 * n + col);
                         let c = c.as_mut_ptr().add(i * n + col);
-                        tile(height, nv, kc, a, rsa, csa, b, n, c, n, alpha, beta);
+                        // The kernel instance for a tile of `height` x `LANES nv`.
+                        macro_rules! dispatch {
+                            ($nv:literal; $($r:literal)*) => {
+                                match height {
+                                    $($r => kernel::<$r, $nv>(kc, a, rsa, csa, b, n, c, n, alpha, beta),)*
+                                    _ => unreachable!("no tile has {height} rows"),
+                                }
+                            };
+                        }
+                        #[cfg(target_feature = "avx512f")]
+                        match nv {
+                            4 => dispatch!(4; 1 2 3 4 5 6 7),
+                            2 => dispatch!(2; 1 2 3 4 5 6 7 8 9 10 11 12 13 14),
+                            _ => dispatch!(1; 1 2 3 4 5 6 7 8 9 10 11 12 13 14),
+                        }
+                        #[cfg(not(target_feature = "avx512f"))]
+                        {
+                            debug_assert_eq!(nv, 2);
+                            dispatch!(2; 1 2 3 4 5 6)
+                        }
                     }
                     i += height;
                 }
             }
             k0 += kc;
-        }
-    }
-
-    /// Picks the kernel instance for a tile of `rows` x `LANES nv`.
-    ///
-    /// # Safety
-    ///
-    /// As for [`kernel`], with `rows` and `nv` among the tile shapes of [`tile_shape`].
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn tile(
-        rows: usize,
-        nv: usize,
-        kc: usize,
-        a: *const f32,
-        rsa: isize,
-        csa: isize,
-        b: *const f32,
-        ldb: usize,
-        c: *mut f32,
-        ldc: usize,
-        alpha: f32,
-        beta: f32,
-    ) {
-        macro_rules! dispatch {
-            ($nv:literal; $($r:literal)*) => {
-                match rows {
-                    $($r => kernel::<$r, $nv>(kc, a, rsa, csa, b, ldb, c, ldc, alpha, beta),)*
-                    _ => unreachable!("no tile has {rows} rows"),
-                }
-            };
-        }
-        #[cfg(target_feature = "avx512f")]
-        match nv {
-            4 => dispatch!(4; 1 2 3 4 5 6 7),
-            2 => dispatch!(2; 1 2 3 4 5 6 7 8 9 10 11 12 13 14),
-            _ => dispatch!(1; 1 2 3 4 5 6 7 8 9 10 11 12 13 14),
-        }
-        #[cfg(not(target_feature = "avx512f"))]
-        {
-            debug_assert_eq!(nv, 2);
-            dispatch!(2; 1 2 3 4 5 6)
         }
     }
 

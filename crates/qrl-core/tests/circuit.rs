@@ -4,19 +4,9 @@
 use qrl_core::circuit::{Circuit, CircuitError, Workspace};
 use qrl_core::diagram::{draw, to_qasm};
 use qrl_core::rng::Rng;
-use serde::Deserialize;
 use std::f64::consts::{FRAC_PI_2, PI};
 
-#[derive(Deserialize)]
-struct Case {
-    qubits: usize,
-    layers: usize,
-    theta: Vec<f64>,
-    inputs: Vec<f64>,
-    expectations: Vec<f64>,
-    jacobian_theta: Vec<Vec<f64>>,
-    jacobian_inputs: Vec<Vec<f64>>,
-}
+include!("common/pqc_case.rs");
 
 fn cirq_cases() -> Vec<Case> {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/data/pqc/cases.json");
@@ -34,7 +24,7 @@ fn max_abs_diff_rows(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
     a.iter().zip(b).map(|(x, y)| max_abs_diff(x, y)).fold(0.0, f64::max)
 }
 
-/// The cirq values are exact to double precision; ours must agree far inside the 1e-5.
+/// The cirq values are exact to double precision, and so is our simulator: it agrees to 1e-10.
 const CIRQ_TOLERANCE: f64 = 1e-10;
 
 #[test]
@@ -47,9 +37,9 @@ fn every_cirq_case_matches_by_adjoint_and_by_parameter_shift() {
             ("adjoint", circuit.jacobians(&case.theta, &case.inputs).unwrap()),
             ("parameter shift", circuit.jacobians_parameter_shift(&case.theta, &case.inputs).unwrap()),
         ] {
-            let e = max_abs_diff(&jac.expectations, &case.expectations);
-            let t = max_abs_diff_rows(&jac.theta, &case.jacobian_theta);
-            let x = max_abs_diff_rows(&jac.inputs, &case.jacobian_inputs);
+            let e = max_abs_diff(&jac.expectations, &case.cirq.expectations);
+            let t = max_abs_diff_rows(&jac.theta, &case.cirq.theta);
+            let x = max_abs_diff_rows(&jac.inputs, &case.cirq.inputs);
             assert!(
                 e < CIRQ_TOLERANCE && t < CIRQ_TOLERANCE && x < CIRQ_TOLERANCE,
                 "case {k} ({}, {}) by {method}: expectations {e:e}, d/dtheta {t:e}, d/dx {x:e}",

@@ -486,7 +486,7 @@ impl Run {
             )));
         }
         // Every step stores the environment's frame last, and so does every reset.
-        if replay.newest() != Some(state.env.frame()) {
+        if replay.newest() != Some(&state.env.parts().frame[..]) {
             return Err(damaged("its newest frame is not the saved environment's: it belongs to another step".into()));
         }
         Ok(Some(replay))

@@ -13,7 +13,7 @@
 //! the emulator or the model: a damaged state is a [`StateError`] that names the tensor or field
 //! and what was expected, never a panic and never a run that goes on from wrong numbers.
 
-use qrl_atari::{EnvState, EnvStateError, Game};
+use qrl_atari::{EnvParts, EnvState, EnvStateError, Game};
 use qrl_core::observation::{FrameStack, FRAME_LEN, STACK};
 use qrl_core::rng::Rng;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -151,15 +151,15 @@ impl RunState {
     /// The state as the bytes of `state.safetensors`.
     pub fn encode(&self, layout: &StateLayout) -> Vec<u8> {
         assert_eq!(layout.params.len(), self.target.len(), "the layout describes another model");
-        let env = &self.env;
+        let env = self.env.parts();
         let meta = StateMeta {
             counters: self.counters.clone(),
             explore: self.explore.clone(),
             sample: self.sample.clone(),
             adam_step: self.adam_step,
-            env_lives: env.lives(),
-            env_fresh: env.fresh(),
-            emulator_crc32: crc32fast::hash(env.emulator()),
+            env_lives: env.lives,
+            env_fresh: env.fresh,
+            emulator_crc32: crc32fast::hash(&env.emulator),
             replay_saved: self.replay_saved,
             interval: self.interval.clone(),
         };
@@ -171,7 +171,7 @@ impl RunState {
         for ((name, shape), values) in layout.params.iter().zip(&self.target) {
             tensors.push((format!("target.{name}"), Dtype::F32, shape.clone(), f32_bytes(values)));
         }
-        let u8s = [env.emulator(), env.previous_screen(), env.screen(), env.frame()];
+        let u8s = [&env.emulator, &env.previous_screen, &env.screen, &env.frame];
         for (name, bytes) in ENV_TENSORS.into_iter().zip(u8s) {
             tensors.push((name.into(), Dtype::U8, vec![bytes.len()], bytes.to_vec()));
         }
@@ -235,15 +235,21 @@ impl RunState {
         if meta.env_fresh {
             return Err(field_error("env_fresh", "is true, but a run resets its game before its first step"));
         }
-        let env =
-            EnvState::new(layout.game, emulator, previous_screen?, screen?, frame?, meta.env_lives, meta.env_fresh).map_err(
-                |e| match e {
-                    EnvStateError::Lives { found, expected } => {
-                        field_error("env_lives", format!("is {found}, but the saved emulator has {expected}"))
-                    }
-                    e => StateError::Env(e),
-                },
-            )?;
+        let parts = EnvParts {
+            game: layout.game,
+            emulator,
+            previous_screen: previous_screen?,
+            screen: screen?,
+            frame: frame?,
+            lives: meta.env_lives,
+            fresh: meta.env_fresh,
+        };
+        let env = EnvState::new(parts).map_err(|e| match e {
+            EnvStateError::Lives { found, expected } => {
+                field_error("env_lives", format!("is {found}, but the saved emulator has {expected}"))
+            }
+            e => StateError::Env(e),
+        })?;
         if stack.len() != STACK * FRAME_LEN {
             return Err(tensor_error(
                 STACK_TENSOR,
@@ -252,7 +258,7 @@ impl RunState {
         }
         let stack = FrameStack::from_frames(stack.chunks(FRAME_LEN).map(<[u8]>::to_vec).collect()).expect("four frames of one size");
         // Every step pushes the environment's frame onto the stack, and every reset fills it with it.
-        if stack.newest() != env.frame() {
+        if stack.newest() != env.parts().frame {
             return Err(tensor_error(STACK_TENSOR, "does not end with env.frame: they come from different steps"));
         }
         if let Some(extra) = unread.first() {

@@ -3,6 +3,9 @@
 //! --resume` an exit 2 with that message and the way back to the checkpoint before, with nothing
 //! in the run folder written and `latest` unchanged.
 
+mod common;
+
+use common::{train, SMALL_RUN};
 use qrl_core::model::QNetwork;
 use qrl_train::config::TrainConfig;
 use qrl_train::state::{RunState, StateLayout};
@@ -10,12 +13,8 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::{BTreeMap, HashMap};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use std::sync::OnceLock;
-
-fn train(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_train")).args(args).output().expect("train runs")
-}
 
 /// Two runs of 1,200 steps, Breakout and Pong, with checkpoints at 600 and 1,200 (the latter with
 /// its replay memory), made once per test binary.
@@ -24,24 +23,9 @@ fn runs() -> &'static (PathBuf, PathBuf) {
     RUNS.get_or_init(|| {
         let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("resume-damaged-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
-        let small = [
-            "--quiet",
-            "--steps",
-            "1200",
-            "--warmup-steps",
-            "300",
-            "--replay-capacity",
-            "2000",
-            "--batch-size",
-            "8",
-            "--log-every",
-            "200",
-            "--checkpoint-every",
-            "600",
-        ];
         let [breakout, pong] = ["breakout", "pong"].map(|game| root.join(game));
         for (game, dir) in [("breakout", &breakout), ("pong", &pong)] {
-            let out = train(&[&small[..], &["--game", game, "--out", dir.to_str().unwrap()]].concat());
+            let out = train(&[SMALL_RUN, &["--game", game, "--steps", "1200", "--out", dir.to_str().unwrap()]].concat());
             assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         }
         (breakout, pong)

@@ -1,11 +1,11 @@
 //! `train` as a user runs it: a short run, its files, resuming it, reproducing it, evaluating it.
 
+mod common;
+
+use common::{train, SMALL_RUN};
 use std::path::Path;
 use std::process::{Command, Output};
-
-fn train(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_train")).args(args).output().expect("train runs")
-}
+use std::sync::LazyLock;
 
 fn ok(out: Output) -> String {
     assert!(out.status.success(), "train failed: {}", String::from_utf8_lossy(&out.stderr));
@@ -13,31 +13,17 @@ fn ok(out: Output) -> String {
 }
 
 /// A small Breakout run: random Breakout episodes are short, so it sees several.
-const SMALL: &[&str] = &[
-    "--game",
-    "breakout",
-    "--quiet",
-    "--warmup-steps",
-    "300",
-    "--replay-capacity",
-    "2000",
-    "--batch-size",
-    "8",
-    "--log-every",
-    "200",
-    "--latent-every",
-    "250",
-    "--checkpoint-every",
-    "600",
-    "--target-update",
-    "400",
-    "--epsilon-decay",
-    "1000",
-];
+static SMALL: LazyLock<Vec<&str>> = LazyLock::new(|| [&["--game", "breakout"], SMALL_RUN].concat());
+
+/// `train eval --json` of two episodes per checkpoint: a line each.
+fn eval_two_episodes(checkpoints: &[&str], flags: &[&str]) -> Vec<serde_json::Value> {
+    let out = ok(train(&[&["eval", "--episodes", "2", "--json", "--checkpoint"], checkpoints, flags].concat()));
+    out.lines().map(|line| serde_json::from_str(line).unwrap()).collect()
+}
 
 fn small_run(dir: &Path, seed: &str, steps: &str) {
     let out = dir.to_str().unwrap();
-    ok(train(&[SMALL, &["--seed", seed, "--steps", steps, "--out", out]].concat()));
+    ok(train(&[&SMALL[..], &["--seed", seed, "--steps", steps, "--out", out]].concat()));
 }
 
 /// A trainer started in the background, killed when dropped, so that a failing test leaves no
@@ -62,16 +48,10 @@ impl Drop for Background {
 
 /// The CSV without the columns that measure time.
 fn table(path: &Path, drop: &[&str]) -> Vec<Vec<String>> {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let keep: Vec<usize> = (0..header.len()).filter(|&i| !drop.contains(&header[i])).collect();
-    lines
-        .map(|l| {
-            let cells: Vec<&str> = l.split(',').collect();
-            keep.iter().map(|&i| cells[i].to_string()).collect()
-        })
-        .collect()
+    let mut reader = csv::Reader::from_path(path).unwrap();
+    let header = reader.headers().unwrap().clone();
+    let keep: Vec<usize> = (0..header.len()).filter(|&i| !drop.contains(&&header[i])).collect();
+    reader.records().map(|row| keep.iter().map(|&i| row.as_ref().unwrap()[i].to_string()).collect()).collect()
 }
 
 fn episodes(dir: &Path) -> Vec<Vec<String>> {
@@ -143,17 +123,8 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     assert_eq!(first_difference(&model(&stopped), &model(&whole)), None, "the resumed run ends with the very same weights");
     assert!(std::fs::read_dir(stopped.join("tensorboard")).unwrap().count() == 2, "a new event file per session");
 
-    let eval = ok(train(&[
-        "eval",
-        "--checkpoint",
-        whole.join("checkpoints/latest").to_str().unwrap(),
-        "--episodes",
-        "2",
-        "--epsilon",
-        "0.05",
-        "--json",
-    ]));
-    let value: serde_json::Value = serde_json::from_str(&eval).unwrap();
+    let latest = whole.join("checkpoints/latest").to_str().unwrap().to_string();
+    let [value] = &eval_two_episodes(&[&latest], &["--epsilon", "0.05"])[..] else { panic!("one checkpoint, one line") };
     assert_eq!(value["returns"].as_array().unwrap().len(), 2);
     assert_eq!((value["epsilon"].as_f64(), value["seed"].as_u64()), (Some(0.05), Some(0)), "the evaluation says how it was made");
     for key in ["mean", "std", "min", "max"] {
@@ -161,15 +132,11 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     }
     // Several checkpoints: one line each, each played on the same games as it would be alone.
     let checkpoints = ["step-00000600", "step-00001500"].map(|s| whole.join("checkpoints").join(s).to_str().unwrap().to_string());
-    let lines = ok(train(&["eval", "--checkpoint", &checkpoints[0], &checkpoints[1], "--episodes", "2", "--epsilon", "0.05", "--json"]));
-    let lines: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines = eval_two_episodes(&[&checkpoints[0], &checkpoints[1]], &["--epsilon", "0.05"]);
     assert_eq!(lines.iter().map(|l| l["checkpoint_step"].as_u64().unwrap()).collect::<Vec<_>>(), [600, 1500]);
     assert_eq!(lines[1]["returns"], value["returns"], "the last checkpoint (latest) scores as it did alone");
     assert_eq!(lines[1]["lengths"], value["lengths"]);
-    let sticky = || {
-        let line = ok(train(&["eval", "--checkpoint", &checkpoints[1], "--episodes", "2", "--sticky-actions", "0.25", "--json"]));
-        serde_json::from_str::<serde_json::Value>(&line).unwrap()
-    };
+    let sticky = || eval_two_episodes(&[&checkpoints[1]], &["--sticky-actions", "0.25"]).remove(0);
     let (first, second) = (sticky(), sticky());
     assert_eq!(first["sticky_actions"], 0.25, "the evaluation says how it was made");
     assert_eq!((&first["returns"], &first["lengths"]), (&second["returns"], &second["lengths"]), "the same seed, the same sticky games");
@@ -177,22 +144,10 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(bad.stdout.is_empty(), "a bad checkpoint is named before any is played");
     // Greedy, the emulator without sticky actions plays the same game every time; the cut is counted.
-    let greedy = ok(train(&[
-        "eval",
-        "--checkpoint",
-        whole.join("checkpoints/latest").to_str().unwrap(),
-        "--episodes",
-        "2",
-        "--epsilon",
-        "0",
-        "--max-steps",
-        "200",
-        "--json",
-    ]));
-    let value: serde_json::Value = serde_json::from_str(&greedy).unwrap();
-    assert_eq!(value["lengths"], serde_json::json!([200, 200]), "{greedy}");
-    assert_eq!(value["returns"][0], value["returns"][1], "{greedy}");
-    assert_eq!((value["cut"].as_u64(), value["max_steps"].as_u64()), (Some(2), Some(200)), "{greedy}");
+    let greedy = eval_two_episodes(&[&latest], &["--epsilon", "0", "--max-steps", "200"]).remove(0);
+    assert_eq!(greedy["lengths"], serde_json::json!([200, 200]), "{greedy}");
+    assert_eq!(greedy["returns"][0], greedy["returns"][1], "{greedy}");
+    assert_eq!((greedy["cut"].as_u64(), greedy["max_steps"].as_u64()), (Some(2), Some(200)), "{greedy}");
 }
 
 #[test]
@@ -405,7 +360,7 @@ fn ctrl_c_stops_the_run_with_a_checkpoint_of_its_step_and_it_resumes_exactly() {
     let root = tempfile::tempdir().unwrap();
     let (whole, stopped) = (root.path().join("whole"), root.path().join("stopped"));
     small_run(&whole, "12", "3000");
-    let args = [SMALL, &["--seed", "12", "--steps", "3000", "--out", stopped.to_str().unwrap()]].concat();
+    let args = [&SMALL[..], &["--seed", "12", "--steps", "3000", "--out", stopped.to_str().unwrap()]].concat();
     let mut child = Background(
         Command::new(env!("CARGO_BIN_EXE_train")).args(&args).stderr(std::process::Stdio::piped()).spawn().expect("train starts"),
     );
@@ -457,7 +412,7 @@ fn a_second_signal_while_the_stop_checkpoint_is_written_ends_the_run_at_once() {
     use std::os::unix::process::ExitStatusExt;
     let root = tempfile::tempdir().unwrap();
     let dir = root.path().join("run");
-    let mut child = Background::start(&[SMALL, &["--seed", "12", "--steps", "1000000", "--out", dir.to_str().unwrap()]].concat());
+    let mut child = Background::start(&[&SMALL[..], &["--seed", "12", "--steps", "1000000", "--out", dir.to_str().unwrap()]].concat());
     // Past the periodic checkpoint at 600: latent.csv's third row is written at step 750.
     while latent_rows_written(&dir) < 3 {
         assert!(child.running(), "the trainer ended early");
@@ -492,13 +447,13 @@ fn a_second_trainer_on_a_folder_that_is_training_is_refused() {
     let root = tempfile::tempdir().unwrap();
     let dir = root.path().join("busy");
     let out = dir.to_str().unwrap();
-    let mut first = Background::start(&[SMALL, &["--steps", "1000000", "--out", out]].concat());
+    let mut first = Background::start(&[&SMALL[..], &["--steps", "1000000", "--out", out]].concat());
     while !dir.join("config.toml").exists() {
         assert!(first.running(), "the first trainer ended early");
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     let config_before = std::fs::read_to_string(dir.join("config.toml")).unwrap();
-    for second in [vec!["--resume", out, "--quiet", "--steps", "20"], [SMALL, &["--steps", "10", "--out", out]].concat()] {
+    for second in [vec!["--resume", out, "--quiet", "--steps", "20"], [&SMALL[..], &["--steps", "10", "--out", out]].concat()] {
         let refused = train(&second);
         let stderr = String::from_utf8_lossy(&refused.stderr);
         assert_eq!(refused.status.code(), Some(2), "{second:?}: {stderr}");
@@ -555,7 +510,7 @@ fn an_unwritable_run_folder_is_an_error_naming_it() {
 fn a_conv_stack_that_died_is_reported_once_and_the_run_goes_on() {
     let root = tempfile::tempdir().unwrap();
     let run = root.path().join("run");
-    let healthy = train(&[SMALL, &["--seed", "5", "--steps", "600", "--out", run.to_str().unwrap()]].concat());
+    let healthy = train(&[&SMALL[..], &["--seed", "5", "--steps", "600", "--out", run.to_str().unwrap()]].concat());
     let stderr = String::from_utf8_lossy(&healthy.stderr).into_owned();
     assert!(healthy.status.success() && !stderr.contains("warning"), "{stderr}");
     // Kill every conv3 feature: its inputs are at most a few units, so no batch lifts one above zero.

@@ -2,6 +2,7 @@
 //! that the native tests check, through the bindings JavaScript calls.
 #![cfg(target_arch = "wasm32")]
 
+use qrl_core::circuit::Jacobians;
 use qrl_wasm::{dqn_defaults, Circuit, FeatureMean, FineTuner, Model, Replay};
 use serde::Deserialize;
 use wasm_bindgen_test::*;
@@ -10,23 +11,7 @@ wasm_bindgen_test_configure!(run_in_browser);
 
 const CASES: &str = include_str!("../../../tests/data/pqc/cases.json");
 
-#[derive(Deserialize)]
-struct Case {
-    qubits: usize,
-    layers: usize,
-    theta: Vec<f64>,
-    inputs: Vec<f64>,
-    expectations: Vec<f64>,
-    jacobian_theta: Vec<Vec<f64>>,
-    jacobian_inputs: Vec<Vec<f64>>,
-}
-
-#[derive(Deserialize)]
-struct Evaluated {
-    expectations: Vec<f64>,
-    jacobian_theta: Vec<Vec<f64>>,
-    jacobian_inputs: Vec<Vec<f64>>,
-}
+include!("../../qrl-core/tests/common/pqc_case.rs");
 
 fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
     assert_eq!(a.len(), b.len());
@@ -39,17 +24,17 @@ fn cirq_cases_hold_in_the_browser() {
     assert!(!cases.is_empty(), "cases.json holds no case");
     for case in &cases {
         let circuit = Circuit::new(case.qubits, case.layers).unwrap();
-        let got: Evaluated = serde_wasm_bindgen::from_value(circuit.evaluate(&case.theta, &case.inputs).unwrap()).unwrap();
-        assert!(max_abs_diff(&got.expectations, &case.expectations) < 1e-10);
-        for (g, c) in got.jacobian_theta.iter().zip(&case.jacobian_theta) {
+        let got: Jacobians = serde_wasm_bindgen::from_value(circuit.evaluate(&case.theta, &case.inputs).unwrap()).unwrap();
+        assert!(max_abs_diff(&got.expectations, &case.cirq.expectations) < 1e-10);
+        for (g, c) in got.theta.iter().zip(&case.cirq.theta) {
             assert!(max_abs_diff(g, c) < 1e-10);
         }
-        for (g, c) in got.jacobian_inputs.iter().zip(&case.jacobian_inputs) {
+        for (g, c) in got.inputs.iter().zip(&case.cirq.inputs) {
             assert!(max_abs_diff(g, c) < 1e-10);
         }
         let bloch = circuit.bloch(&case.theta, &case.inputs).unwrap();
         let z: Vec<f64> = bloch.chunks(3).map(|b| b[2]).collect();
-        assert!(max_abs_diff(&z, &case.expectations) < 1e-10);
+        assert!(max_abs_diff(&z, &case.cirq.expectations) < 1e-10);
     }
 }
 
