@@ -11,16 +11,18 @@ function svg(tag, attrs, text) {
 // Draws the gates where the simulation's own layout puts them; returns a function that writes
 // the current angle values under the gates.
 export function drawDiagram(container, layout, qubits) {
-  const colWidth = 46,
-    rowHeight = 44,
-    left = 34,
-    top = 18;
+  const rowHeight = 44;
+  const left = 34;
+  const top = 18;
+  // A column of rotations is as wide as a gate's box; one that holds only CZs, as its dots.
   const columns = Math.max(...layout.map((g) => g.column)) + 1;
-  const width = left + columns * colWidth + 30,
-    height = top + qubits * rowHeight;
+  const widths = Array.from({ length: columns }, (_, c) => (layout.some((g) => g.column === c && g.gate !== "cz") ? 42 : 16));
+  const starts = widths.map((_, c) => left + widths.slice(0, c).reduce((a, b) => a + b, 0));
+  const width = left + widths.reduce((a, b) => a + b, 0) + 30;
+  const height = top + qubits * rowHeight;
   const root = svg("svg", { width, height, viewBox: `0 0 ${width} ${height}`, role: "img" });
   const y = (q) => top + q * rowHeight + 12;
-  const x = (c) => left + c * colWidth + colWidth / 2;
+  const x = (c) => starts[c] + widths[c] / 2;
   for (let q = 0; q < qubits; q++) {
     root.append(svg("line", { class: "wire", x1: left - 6, y1: y(q), x2: width - 8, y2: y(q) }));
     root.append(svg("text", { class: "label", x: 14, y: y(q) }, `q${q}`));
@@ -35,7 +37,7 @@ export function drawDiagram(container, layout, qubits) {
     }
     const isInput = g.angle.source === "input";
     root.append(
-      svg("rect", { class: isInput ? "box input" : "box", x: x(g.column) - 19, y: y(g.qubit) - 11, width: 38, height: 22, rx: 3 }),
+      svg("rect", { class: isInput ? "box input" : "box", x: x(g.column) - 18, y: y(g.qubit) - 11, width: 36, height: 22, rx: 3 }),
     );
     const name = isInput ? `x${g.angle.index}` : `θ${g.angle.index}`;
     root.append(svg("text", { class: "label", x: x(g.column), y: y(g.qubit) }, `R${g.axis.toLowerCase()}`));

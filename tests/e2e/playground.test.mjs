@@ -280,6 +280,28 @@ test("a checkpoint and a recording dropped together replace the pair", async () 
   await page.waitForFunction(() => document.getElementById("status").textContent.startsWith("pong"));
 });
 
+test("at 1440x900 and 1920x1080 the screen, the Q-values, the qubits and the circuit are on one screen", async () => {
+  for (const viewport of [
+    { width: 1440, height: 900 },
+    { width: 1920, height: 1080 },
+  ]) {
+    const view = await browser.newPage({ viewport });
+    view.on("pageerror", (err) => pageErrors.push(err.message));
+    await view.goto(`${base}#step=300`);
+    await view.waitForFunction(() => document.body.dataset.ready === "true", null, { timeout: 60_000 });
+    for (const id of ["panel-screen", "panel-q", "panel-qubits", "panel-circuit"]) {
+      const box = await view.locator(`#${id}`).boundingBox();
+      const inside = box.x >= 0 && box.y >= 0 && box.x + box.width <= viewport.width && box.y + box.height <= viewport.height;
+      assert.ok(inside, `#${id} at ${JSON.stringify(box)} is inside ${viewport.width}x${viewport.height}`);
+    }
+    // The whole circuit in its panel: no part of it scrolled out of view.
+    const { scroll, client } = await view.$eval("#diagram", (d) => ({ scroll: d.scrollWidth, client: d.clientWidth }));
+    assert.ok(scroll <= client, `the diagram is ${scroll} px wide in a panel of ${client}`);
+    await view.screenshot({ path: join(OUT, `dashboard-${viewport.width}x${viewport.height}.png`) });
+    await view.close();
+  }
+});
+
 test("the page raised no uncaught errors (a screenshot of it is left in target/e2e)", async () => {
   await mkdir(OUT, { recursive: true });
   await page.screenshot({ path: join(OUT, "playground.png"), fullPage: true });
