@@ -170,7 +170,7 @@ impl Circuit {
     pub fn gates(&self) -> &[Gate] {
         &self.gates
     }
-    fn dim(&self) -> usize {
+    pub(crate) fn dim(&self) -> usize {
         1 << self.qubits
     }
 
@@ -401,27 +401,42 @@ impl Circuit {
                 }
             }
             Gate::Rotation { axis, qubit, angle } => {
-                ws.cos.resize(batch, 0.0);
-                ws.sin.resize(batch, 0.0);
-                let nl = self.num_inputs();
-                let (sin, cos) = (&mut ws.sin[..batch], &mut ws.cos[..batch]);
-                match angle {
-                    Angle::Theta(j) => {
-                        let (s, c) = (0.5 * theta[j]).sin_cos();
-                        sin.fill(direction * s);
-                        cos.fill(c);
-                    }
-                    Angle::Input(k) => {
-                        for (sample, (sin, cos)) in sin.iter_mut().zip(cos.iter_mut()).enumerate() {
-                            let (s, c) = (0.5 * inputs[sample * nl + k]).sin_cos();
-                            *sin = direction * s;
-                            *cos = c;
-                        }
-                    }
-                }
+                self.half_angles(angle, theta, inputs, batch, direction, &mut ws.cos, &mut ws.sin);
                 rotate(axis, qubit, dim, batch, &ws.cos, &ws.sin, &mut ws.psi_re, &mut ws.psi_im);
                 if with_lambda {
                     rotate(axis, qubit, dim, batch, &ws.cos, &ws.sin, &mut ws.lambda_re, &mut ws.lambda_im);
+                }
+            }
+        }
+    }
+
+    /// cos(a/2) and sin(a/2) of `angle` for every sample (sin times `direction`, -1 for the inverse).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn half_angles(
+        &self,
+        angle: Angle,
+        theta: &[f64],
+        inputs: &[f64],
+        batch: usize,
+        direction: f64,
+        cos: &mut Vec<f64>,
+        sin: &mut Vec<f64>,
+    ) {
+        cos.resize(batch, 0.0);
+        sin.resize(batch, 0.0);
+        match angle {
+            // One angle for the whole batch: one sin_cos.
+            Angle::Theta(j) => {
+                let (s, c) = (0.5 * theta[j]).sin_cos();
+                sin.fill(direction * s);
+                cos.fill(c);
+            }
+            Angle::Input(k) => {
+                let nl = self.num_inputs();
+                for (sample, (sin, cos)) in sin.iter_mut().zip(cos.iter_mut()).enumerate() {
+                    let (s, c) = (0.5 * inputs[sample * nl + k]).sin_cos();
+                    *sin = direction * s;
+                    *cos = c;
                 }
             }
         }
@@ -473,7 +488,7 @@ fn check_values(what: &'static str, values: &[f64], expected: usize) -> Result<(
 }
 
 /// Calls `f(a0, a1)` for every pair of basis states that differ only in bit `qubit` (a0 has it 0).
-fn for_each_pair(dim: usize, qubit: usize, mut f: impl FnMut(usize, usize)) {
+pub(crate) fn for_each_pair(dim: usize, qubit: usize, mut f: impl FnMut(usize, usize)) {
     let m = 1 << qubit;
     for high in (0..dim).step_by(2 * m) {
         for a0 in high..high + m {
@@ -483,7 +498,7 @@ fn for_each_pair(dim: usize, qubit: usize, mut f: impl FnMut(usize, usize)) {
 }
 
 /// CZ: flips the sign of every amplitude whose basis state has all bits of `mask` set.
-fn negate_where(mask: usize, batch: usize, re: &mut [f64], im: &mut [f64]) {
+pub(crate) fn negate_where(mask: usize, batch: usize, re: &mut [f64], im: &mut [f64]) {
     let dim = re.len() / batch;
     for a in (0..dim).filter(|a| a & mask == mask) {
         for v in [&mut re[a * batch..(a + 1) * batch], &mut im[a * batch..(a + 1) * batch]] {
@@ -500,7 +515,7 @@ fn rows(v: &mut [f64], a0: usize, a1: usize, batch: usize) -> (&mut [f64], &mut 
 
 /// R_axis(a) on `qubit`, with per-sample cos(a/2) and sin(a/2) (sin negated for the inverse).
 #[allow(clippy::too_many_arguments)]
-fn rotate(axis: Axis, qubit: usize, dim: usize, batch: usize, cos: &[f64], sin: &[f64], re: &mut [f64], im: &mut [f64]) {
+pub(crate) fn rotate(axis: Axis, qubit: usize, dim: usize, batch: usize, cos: &[f64], sin: &[f64], re: &mut [f64], im: &mut [f64]) {
     for_each_pair(dim, qubit, |a0, a1| {
         let (r0, r1) = rows(re, a0, a1, batch);
         let (i0, i1) = rows(im, a0, a1, batch);

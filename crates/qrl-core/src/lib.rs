@@ -6,6 +6,8 @@
 //!
 //! - [`circuit`], [`diagram`]: the paper's parametrized quantum circuit, simulated exactly, with adjoint
 //!   and parameter-shift gradients, and drawn as text, as the page's layout and as QASM;
+//! - [`noise`]: the same circuit under hardware noise (a density-matrix simulation) and measured with
+//!   a finite number of shots;
 //! - [`layers`], [`model`]: the layers with their backward passes and the paper's three Q-networks;
 //! - [`optim`], [`replay`], [`dqn`]: Adam with per-group learning rates, the replay memory and the DQN
 //!   update;
@@ -26,6 +28,7 @@ pub mod layers;
 #[allow(unsafe_code)]
 pub mod linalg;
 pub mod model;
+pub mod noise;
 pub mod npy;
 pub mod observation;
 pub mod optim;

@@ -5,6 +5,7 @@ use clap::{Args, Subcommand};
 use qrl_core::circuit::{Circuit, Workspace};
 use qrl_core::dqn::{Batch, DqnConfig, Learner};
 use qrl_core::model::ModelConfig;
+use qrl_core::noise::{self, DensityMatrix, Noise, Readout};
 use qrl_core::observation::OBS_LEN;
 use qrl_core::rng::Rng;
 use qrl_core::{linalg, parallel};
@@ -22,7 +23,9 @@ enum BenchWhat {
     /// The processor's FP32 fused multiply-add peak in GFLOP/s, on one thread and on every thread
     /// at once (a few hundred milliseconds), and whether it has AMX-BF16
     Peak,
-    /// Forward and forward+backward of the circuit for a batch of 64, at (n, L) = (4, 4) and (6, 6)
+    /// Forward and forward+backward of the circuit for a batch of 64, at (n, L) = (4, 4) and (6, 6);
+    /// at (4, 4) also on a density matrix, with and without noise, and one sample's Jacobians by
+    /// parameter shift on it
     Circuit,
     /// One DQN update (target forward on s', online forward and backward on s, Adam) at batch 32
     /// and 64, and the action-selection forward pass at batch 1, for q-baseline, c-baseline and
@@ -125,6 +128,25 @@ fn bench_circuit() -> Result<()> {
         });
         for (name, ms) in [("circuit_forward", forward), ("circuit_forward_backward", forward_backward)] {
             println!("{}", json!({"name": name, "qubits": qubits, "layers": layers, "batch": batch, "ms": round_ms(ms)}));
+        }
+        if (qubits, layers) != (4, 4) {
+            continue;
+        }
+        // The same circuit as a processor would run it: on a density matrix, noiseless and with
+        // Skolik et al.'s hardware setting, and one sample's Jacobians by parameter shift.
+        let hardware = Noise { depolarizing: 1e-3, depolarizing_2q: 1e-2, amplitude_damping: 3e-4, readout: 1e-2 };
+        for (setting, noise) in [("none", Noise::default()), ("hardware", hardware)] {
+            let forward = median_ms(|| {
+                DensityMatrix::run(&circuit, &theta, &inputs, batch, &noise).unwrap().expectations(noise.readout);
+            });
+            let one = &inputs[..circuit.num_inputs()];
+            let gradient = median_ms(|| {
+                noise::jacobians(&circuit, &theta, one, &noise, &mut Readout::Exact).unwrap();
+            });
+            for (name, rows, ms) in [("density_matrix_forward", batch, forward), ("density_matrix_jacobians", 1, gradient)] {
+                let row = json!({"name": name, "noise": setting, "qubits": qubits, "layers": layers, "batch": rows, "ms": round_ms(ms)});
+                println!("{row}");
+            }
         }
     }
     Ok(())

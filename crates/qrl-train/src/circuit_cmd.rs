@@ -1,9 +1,11 @@
 //! `train circuit`: the paper's PQC on its own, for checking it against other simulators.
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use qrl_core::circuit::Circuit;
 use qrl_core::diagram::{draw, to_qasm};
+use qrl_core::noise::{self, Noise, Readout};
+use qrl_core::rng::Rng;
 use serde::Deserialize;
 use std::io::Read;
 
@@ -21,6 +23,11 @@ enum CircuitCommand {
     /// Output: {"expectations":[n],"jacobian_theta":[n][3n(L+1)],"jacobian_inputs":[n][nL]},
     /// where jacobian_theta[i][j] = d<Z_i>/d theta_j. In layer l qubit i gets RX, RY, RZ of
     /// theta[l*3n+3i+0..3] and RX(inputs[l*n+i]); the final block uses theta[L*3n+3i+g].
+    ///
+    /// Optional fields: "noise": {"depolarizing":p1,"depolarizing_2q":p2,"amplitude_damping":gamma,
+    /// "readout":r} simulates the circuit on a density matrix with those channels, and "shots":N
+    /// (with "seed", default 0) estimates every value from N shots; both take the Jacobians by
+    /// the parameter-shift rule, as hardware would.
     Eval {
         /// Compute the Jacobians by the parameter-shift rule instead of the adjoint method
         #[arg(long)]
@@ -46,6 +53,11 @@ struct CircuitInput {
     layers: usize,
     theta: Vec<f64>,
     inputs: Vec<f64>,
+    #[serde(default)]
+    noise: Noise,
+    shots: Option<usize>,
+    #[serde(default)]
+    seed: u64,
 }
 
 fn read_input() -> Result<(Circuit, CircuitInput)> {
@@ -53,6 +65,10 @@ fn read_input() -> Result<(Circuit, CircuitInput)> {
     std::io::stdin().read_to_string(&mut text).context("reading stdin")?;
     let input: CircuitInput = serde_json::from_str(&text).context("invalid circuit JSON on stdin")?;
     let circuit = Circuit::new(input.qubits, input.layers)?;
+    input.noise.validate()?;
+    if input.shots == Some(0) {
+        return Err(noise::NoiseError::Shots.into());
+    }
     Ok((circuit, input))
 }
 
@@ -60,7 +76,12 @@ pub fn run(args: CircuitArgs) -> Result<()> {
     match args.command {
         CircuitCommand::Eval { parameter_shift } => {
             let (circuit, input) = read_input()?;
-            let jacobians = if parameter_shift {
+            let mut rng = Rng::stream(input.seed, "circuit shots");
+            let jacobians = if let Some(shots) = input.shots {
+                noise::jacobians(&circuit, &input.theta, &input.inputs, &input.noise, &mut Readout::Shots { shots, rng: &mut rng })?
+            } else if !input.noise.is_noiseless() {
+                noise::jacobians(&circuit, &input.theta, &input.inputs, &input.noise, &mut Readout::Exact)?
+            } else if parameter_shift {
                 circuit.jacobians_parameter_shift(&input.theta, &input.inputs)?
             } else {
                 circuit.jacobians(&input.theta, &input.inputs)?
@@ -70,6 +91,9 @@ pub fn run(args: CircuitArgs) -> Result<()> {
         CircuitCommand::Draw { qubits, layers } => print!("{}", draw(&Circuit::new(qubits, layers)?)),
         CircuitCommand::Qasm => {
             let (circuit, input) = read_input()?;
+            if !input.noise.is_noiseless() || input.shots.is_some() {
+                bail!("OpenQASM 2.0 describes the gates only: leave out \"noise\" and \"shots\"");
+            }
             print!("{}", to_qasm(&circuit, &input.theta, &input.inputs)?);
         }
     }

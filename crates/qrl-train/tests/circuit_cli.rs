@@ -47,6 +47,26 @@ fn eval_prints_what_cirq_computed() {
 }
 
 #[test]
+fn eval_with_noise_prints_what_cirqs_density_matrix_computed_and_shots_repeat_by_seed() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/data/noise/cases.json");
+    let cases: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    for case in &cases {
+        let input = json!({"qubits": case["qubits"], "layers": case["layers"], "theta": case["theta"], "inputs": case["inputs"], "noise": case["noise"]});
+        let out = train(&["circuit", "eval"], &input.to_string());
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let got: Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert!(max_abs_diff(&got["expectations"], &case["expectations"]) < 1e-12);
+    }
+    let mut input = json!({"qubits": cases[3]["qubits"], "layers": cases[3]["layers"], "theta": cases[3]["theta"], "inputs": cases[3]["inputs"], "noise": cases[3]["noise"], "shots": 100, "seed": 4});
+    let shots = |input: &Value| serde_json::from_slice::<Value>(&train(&["circuit", "eval"], &input.to_string()).stdout).unwrap();
+    let (first, again) = (shots(&input), shots(&input));
+    assert_eq!(first, again, "the same seed, the same shots");
+    assert!(first["expectations"].as_array().unwrap().iter().all(|z| (z.as_f64().unwrap() * 100.0).fract() == 0.0), "{first}");
+    input["seed"] = json!(5);
+    assert_ne!(shots(&input), first, "another seed, other shots");
+}
+
+#[test]
 fn bad_input_exits_2_with_one_line_naming_the_problem() {
     let cases = [
         ("{\"qubits\":2,\"layers\":1,\"theta\":[0],\"inputs\":[0,0]}", "theta has length 1, expected 12"),
@@ -56,6 +76,12 @@ fn bad_input_exits_2_with_one_line_naming_the_problem() {
         ("{\"qubits\":1,\"layers\":0,\"theta\":[],\"inputs\":[]}", "layers must be between 1 and 16"),
         ("{\"qubits\":1,\"layers\":1,\"theta\":[],\"input\":[]}", "unknown field `input`"),
         ("[1, 2", "invalid circuit JSON"),
+        (
+            "{\"qubits\":1,\"layers\":1,\"theta\":[0,0,0,0,0,0],\"inputs\":[0],\"noise\":{\"readout\":2}}",
+            "noise.readout must be a probability between 0 and 1, got 2",
+        ),
+        ("{\"qubits\":1,\"layers\":1,\"theta\":[0,0,0,0,0,0],\"inputs\":[0],\"noise\":{\"damping\":0.1}}", "unknown field `damping`"),
+        ("{\"qubits\":1,\"layers\":1,\"theta\":[0,0,0,0,0,0],\"inputs\":[0],\"shots\":0}", "shots must be at least 1"),
     ];
     for (input, message) in cases {
         for command in ["eval", "qasm"] {

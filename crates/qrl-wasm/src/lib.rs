@@ -8,6 +8,7 @@
 
 use qrl_core::dqn::{Batch, DqnConfig, Learner};
 use qrl_core::model::QNetwork;
+use qrl_core::noise::{DensityMatrix, Noise};
 use qrl_core::observation::{FRAME_LEN, FRAME_SIDE, OBS_LEN, STACK};
 use qrl_core::optim::LearningRates;
 use qrl_core::preprocess::{rgb, SCREEN_HEIGHT, SCREEN_LEN, SCREEN_WIDTH};
@@ -92,6 +93,21 @@ impl Circuit {
     /// `{expectations, jacobian_theta, jacobian_inputs}` of one sample, as `train circuit eval` prints it.
     pub fn evaluate(&self, theta: &[f64], inputs: &[f64]) -> Result<JsValue, JsError> {
         to_js(&self.inner.jacobians(theta, inputs)?)
+    }
+
+    /// One sample under hardware noise (`{depolarizing, depolarizing_2q, amplitude_damping,
+    /// readout}`, each 0 when left out), simulated exactly on a density matrix:
+    /// `{expectations, bloch}`, the Bloch vectors flat as [`Circuit::bloch`] gives them.
+    #[wasm_bindgen(js_name = evaluateNoisy)]
+    pub fn evaluate_noisy(&self, theta: &[f64], inputs: &[f64], noise: JsValue) -> Result<JsValue, JsError> {
+        let noise: Noise = serde_wasm_bindgen::from_value(noise).map_err(|e| JsError::new(&format!("noise: {e}")))?;
+        let rho = DensityMatrix::run(&self.inner, theta, inputs, 1, &noise)?;
+        #[derive(Serialize)]
+        struct Noisy {
+            expectations: Vec<f64>,
+            bloch: Vec<f64>,
+        }
+        to_js(&Noisy { expectations: rho.expectations(noise.readout), bloch: rho.bloch_vectors(0).concat() })
     }
 
     /// Each qubit's Bloch vector, flat: `[x0, y0, z0, x1, y1, z1, ...]`.

@@ -18,6 +18,21 @@ fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
 }
 
+const NOISE_CASES: &str = include_str!("../../../tests/data/noise/cases.json");
+
+#[wasm_bindgen_test]
+fn cirq_noise_cases_match_in_the_browser() {
+    let cases: Vec<serde_json::Value> = serde_json::from_str(NOISE_CASES).unwrap();
+    let js = |v: &serde_json::Value| serde::Serialize::serialize(v, &serde_wasm_bindgen::Serializer::json_compatible()).unwrap();
+    let numbers = |v: &serde_json::Value| -> Vec<f64> { v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect() };
+    for case in &cases {
+        let circuit = Circuit::new(case["qubits"].as_u64().unwrap() as usize, case["layers"].as_u64().unwrap() as usize).unwrap();
+        let got = circuit.evaluate_noisy(&numbers(&case["theta"]), &numbers(&case["inputs"]), js(&case["noise"])).unwrap();
+        let got: serde_json::Value = serde_wasm_bindgen::from_value(got).unwrap();
+        assert!(max_abs_diff(&numbers(&got["expectations"]), &numbers(&case["expectations"])) < 1e-12);
+    }
+}
+
 #[wasm_bindgen_test]
 fn cirq_cases_hold_in_the_browser() {
     let cases: Vec<Case> = serde_json::from_str(CASES).unwrap();

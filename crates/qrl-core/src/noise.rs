@@ -1,0 +1,345 @@
+//! The circuit as a quantum processor would run it: noisy gates, simulated exactly on a density
+//! matrix, and ⟨Z⟩ estimated from a finite number of shots.
+//!
+//! The density-matrix simulation walks the same gate list as the state vector
+//! ([`Circuit::gates`]), with the noise model of Skolik et al. ("Robustness of quantum
+//! reinforcement learning under hardware errors", EPJ Quantum Technology 10:8, 2023), each
+//! channel absent at strength 0:
+//! - after every rotation on qubit q: depolarising on q,
+//!   rho -> (1-p1) rho + p1/3 (X rho X + Y rho Y + Z rho Z), then amplitude damping on q with
+//!   Kraus operators [[1,0],[0,sqrt(1-gamma)]] and [[0,sqrt(gamma)],[0,0]];
+//! - after every CZ(a, b): two-qubit depolarising on (a, b),
+//!   rho -> (1-p2) rho + p2/15 sum of the 15 non-identity (P⊗Q) rho (P⊗Q), then amplitude damping
+//!   on a and on b;
+//! - at measurement, each qubit's bit flips with probability r: ⟨Z_i⟩ -> (1-2r) ⟨Z_i⟩.
+//!
+//! rho (2^n x 2^n, complex) is stored as the state vector of 2n qubits it is when flattened,
+//! `rho[row * 2^n + col]`, batch-innermost like the state vector: row qubit q is bit q + n, column
+//! qubit q is bit q. So U rho U† is U on bit q + n and conj(U) on bit q, by the state vector's own
+//! rotation, and each channel is a linear map on the 2x2 (or 4x4) blocks of the qubits it acts on.
+//!
+//! Shots are joint: each shot measures every qubit at once, an outcome drawn from the diagonal of
+//! rho, its bits flipped by readout error one by one; ⟨Z_i⟩ is the mean of (-1)^bit_i over the
+//! shots. That is what hardware returns, and it keeps the correlations between the qubits'
+//! estimates that sampling each qubit's marginal alone would lose.
+
+use crate::circuit::{for_each_pair, negate_where, rotate, Axis, Circuit, CircuitError, Gate, Jacobians};
+use crate::rng::Rng;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::FRAC_PI_2;
+
+/// Largest circuit the density matrix simulates: 10 qubits is a 2^20-entry matrix per sample.
+pub const MAX_NOISY_QUBITS: usize = 10;
+
+/// The strengths of the four channels; all 0 is the noiseless circuit.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Noise {
+    /// p1, after every single-qubit gate.
+    pub depolarizing: f64,
+    /// p2, after every CZ.
+    pub depolarizing_2q: f64,
+    /// gamma, after every gate, on each qubit it acts on.
+    pub amplitude_damping: f64,
+    /// r, the probability that a measured bit reads flipped.
+    pub readout: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NoiseError {
+    #[error("noise.{channel} must be a probability between 0 and 1, got {value}")]
+    Strength { channel: &'static str, value: f64 },
+    #[error("the density matrix simulates up to {MAX_NOISY_QUBITS} qubits, the circuit has {0}")]
+    Qubits(usize),
+    #[error("shots must be at least 1")]
+    Shots,
+    #[error(transparent)]
+    Circuit(#[from] CircuitError),
+}
+
+impl Noise {
+    pub fn is_noiseless(&self) -> bool {
+        *self == Self::default()
+    }
+
+    pub fn validate(&self) -> Result<(), NoiseError> {
+        let channels = [
+            ("depolarizing", self.depolarizing),
+            ("depolarizing_2q", self.depolarizing_2q),
+            ("amplitude_damping", self.amplitude_damping),
+            ("readout", self.readout),
+        ];
+        for (channel, value) in channels {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(NoiseError::Strength { channel, value });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The density matrices of a batch of samples.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DensityMatrix {
+    qubits: usize,
+    batch: usize,
+    re: Vec<f64>,
+    im: Vec<f64>,
+}
+
+impl DensityMatrix {
+    /// The state after `circuit` under `noise` (readout error is not part of the state), for
+    /// `batch` rows of inputs.
+    pub fn run(circuit: &Circuit, theta: &[f64], inputs: &[f64], batch: usize, noise: &Noise) -> Result<Self, NoiseError> {
+        noise.validate()?;
+        circuit.check(theta, inputs, batch)?;
+        let n = circuit.qubits();
+        if n > MAX_NOISY_QUBITS {
+            return Err(NoiseError::Qubits(n));
+        }
+        let entries = circuit.dim() * circuit.dim();
+        let mut rho = Self { qubits: n, batch, re: vec![0.0; entries * batch], im: vec![0.0; entries * batch] };
+        rho.re[..batch].fill(1.0); // |0…0><0…0|
+        let (mut cos, mut sin, mut sin_conj) = (Vec::new(), Vec::new(), Vec::new());
+        for gate in circuit.gates() {
+            match *gate {
+                Gate::Rotation { axis, qubit, angle } => {
+                    circuit.half_angles(angle, theta, inputs, batch, 1.0, &mut cos, &mut sin);
+                    // conj(R_P(a)) is R_P(-a) for the real-less X and Z generators, R_Y(a) itself.
+                    let sign = if axis == Axis::Y { 1.0 } else { -1.0 };
+                    sin_conj.clear();
+                    sin_conj.extend(sin.iter().map(|s| sign * s));
+                    rotate(axis, qubit + n, entries, batch, &cos, &sin, &mut rho.re, &mut rho.im);
+                    rotate(axis, qubit, entries, batch, &cos, &sin_conj, &mut rho.re, &mut rho.im);
+                    rho.depolarize(qubit, noise.depolarizing);
+                    rho.damp(qubit, noise.amplitude_damping);
+                }
+                Gate::Cz { control, target } => {
+                    let both = (1 << control) | (1 << target);
+                    negate_where(both << n, batch, &mut rho.re, &mut rho.im);
+                    negate_where(both, batch, &mut rho.re, &mut rho.im);
+                    rho.depolarize_pair(control, target, noise.depolarizing_2q);
+                    rho.damp(control, noise.amplitude_damping);
+                    rho.damp(target, noise.amplitude_damping);
+                }
+            }
+        }
+        Ok(rho)
+    }
+
+    fn dim(&self) -> usize {
+        1 << self.qubits
+    }
+
+    /// The flat indices of the 2x2 block of qubit q at `v` (whose row and column bit q are 0):
+    /// [(0,0), (0,1), (1,0), (1,1)].
+    fn block(&self, q: usize, v: usize) -> [usize; 4] {
+        let (row, col) = (1 << (q + self.qubits), 1 << q);
+        [v, v | col, v | row, v | row | col]
+    }
+
+    /// Calls `f` with the flat index of every entry whose row and column bits of `mask` are 0.
+    fn for_each_corner(&self, mask: usize, mut f: impl FnMut(usize)) {
+        let both = mask | (mask << self.qubits);
+        (0..self.dim() * self.dim()).filter(|v| v & both == 0).for_each(&mut f);
+    }
+
+    /// Applies the linear map `f` to every 2x2 block of qubit q, sample by sample, on the real and
+    /// the imaginary parts alike (every channel here has real coefficients).
+    fn map_blocks(&mut self, q: usize, f: impl Fn([f64; 4]) -> [f64; 4]) {
+        let batch = self.batch;
+        let mut corners = Vec::new();
+        self.for_each_corner(1 << q, |v| corners.push(v));
+        for v in corners {
+            let block = self.block(q, v);
+            for part in [&mut self.re, &mut self.im] {
+                for s in 0..batch {
+                    let new = f(block.map(|i| part[i * batch + s]));
+                    for (i, value) in block.iter().zip(new) {
+                        part[i * batch + s] = value;
+                    }
+                }
+            }
+        }
+    }
+
+    /// (1-p) rho + p/3 (X rho X + Y rho Y + Z rho Z) on qubit q: on a block [[a, b], [c, d]],
+    /// the diagonal mixes by 2p/3 and the off-diagonal shrinks by 1 - 4p/3.
+    fn depolarize(&mut self, q: usize, p: f64) {
+        if p == 0.0 {
+            return;
+        }
+        let (keep, mix, shrink) = (1.0 - 2.0 * p / 3.0, 2.0 * p / 3.0, 1.0 - 4.0 * p / 3.0);
+        self.map_blocks(q, |[a, b, c, d]| [keep * a + mix * d, shrink * b, shrink * c, keep * d + mix * a]);
+    }
+
+    /// Amplitude damping on qubit q: [[a, b], [c, d]] -> [[a + gamma d, k b], [k c, (1-gamma) d]],
+    /// k = sqrt(1 - gamma).
+    fn damp(&mut self, q: usize, gamma: f64) {
+        if gamma == 0.0 {
+            return;
+        }
+        let k = (1.0 - gamma).sqrt();
+        self.map_blocks(q, |[a, b, c, d]| [a + gamma * d, k * b, k * c, (1.0 - gamma) * d]);
+    }
+
+    /// The two-qubit depolarising channel on (qa, qb). The 15 non-identity Pauli pairs and the
+    /// identity together twirl a 4x4 block to its trace times I/4, so the channel is
+    /// (1 - 16p/15) rho + (16p/15) (I/4 ⊗ Tr_ab rho).
+    fn depolarize_pair(&mut self, qa: usize, qb: usize, p: f64) {
+        if p == 0.0 {
+            return;
+        }
+        let (scale, spread) = (1.0 - 16.0 * p / 15.0, 4.0 * p / 15.0);
+        let batch = self.batch;
+        let n = self.qubits;
+        let bits = [0, 1 << qa, 1 << qb, (1 << qa) | (1 << qb)];
+        let mut corners = Vec::new();
+        self.for_each_corner((1 << qa) | (1 << qb), |v| corners.push(v));
+        for v in corners {
+            for part in [&mut self.re, &mut self.im] {
+                for s in 0..batch {
+                    let trace: f64 = bits.iter().map(|&k| part[(v | k << n | k) * batch + s]).sum();
+                    for &row in &bits {
+                        for &col in &bits {
+                            part[(v | row << n | col) * batch + s] *= scale;
+                        }
+                    }
+                    for &k in &bits {
+                        part[(v | k << n | k) * batch + s] += spread * trace;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The probability of every measurement outcome (basis state) of sample `s`: rho's diagonal.
+    pub fn probabilities(&self, s: usize) -> Vec<f64> {
+        let dim = self.dim();
+        (0..dim).map(|a| self.re[(a * dim + a) * self.batch + s].max(0.0)).collect()
+    }
+
+    /// Tr rho of every sample (1 up to rounding: every channel preserves it).
+    pub fn traces(&self) -> Vec<f64> {
+        (0..self.batch).map(|s| self.probabilities(s).iter().sum()).collect()
+    }
+
+    /// The exact ⟨Z_i⟩ of every sample, `batch` rows of n, with readout error `readout`.
+    pub fn expectations(&self, readout: f64) -> Vec<f64> {
+        let n = self.qubits;
+        let mut out = vec![0.0; self.batch * n];
+        for s in 0..self.batch {
+            for (a, p) in self.probabilities(s).into_iter().enumerate() {
+                for i in 0..n {
+                    out[s * n + i] += if a >> i & 1 == 0 { p } else { -p };
+                }
+            }
+        }
+        out.iter_mut().for_each(|z| *z *= 1.0 - 2.0 * readout);
+        out
+    }
+
+    /// Each qubit's Bloch vector of sample `s` (inside the sphere for a mixed state):
+    /// x = 2 Re rho01, y = -2 Im rho01, z = rho00 - rho11 of the qubit's reduced matrix.
+    pub fn bloch_vectors(&self, s: usize) -> Vec<[f64; 3]> {
+        let (dim, batch) = (self.dim(), self.batch);
+        (0..self.qubits)
+            .map(|q| {
+                let (mut x, mut y, mut z) = (0.0, 0.0, 0.0);
+                for_each_pair(dim, q, |a0, a1| {
+                    let (d0, d1, off) = ((a0 * dim + a0) * batch + s, (a1 * dim + a1) * batch + s, (a0 * dim + a1) * batch + s);
+                    x += 2.0 * self.re[off];
+                    y -= 2.0 * self.im[off];
+                    z += self.re[d0] - self.re[d1];
+                });
+                [x, y, z]
+            })
+            .collect()
+    }
+
+    /// ⟨Z_i⟩ of every sample estimated from `shots` joint measurements, readout errors drawn per
+    /// bit, all from `rng`: the same generator state gives the same estimates.
+    pub fn sample_expectations(&self, shots: usize, readout: f64, rng: &mut Rng) -> Result<Vec<f64>, NoiseError> {
+        if shots == 0 {
+            return Err(NoiseError::Shots);
+        }
+        let n = self.qubits;
+        let mut out = vec![0.0; self.batch * n];
+        for s in 0..self.batch {
+            let mut cumulative = self.probabilities(s);
+            let mut total = 0.0;
+            for p in cumulative.iter_mut() {
+                total += *p;
+                *p = total;
+            }
+            for _ in 0..shots {
+                let u = rng.uniform() * total;
+                let outcome = cumulative.partition_point(|&c| c <= u).min(cumulative.len() - 1);
+                for i in 0..n {
+                    let flipped = readout > 0.0 && rng.uniform() < readout;
+                    let bit = (outcome >> i & 1 == 1) != flipped;
+                    out[s * n + i] += if bit { -1.0 } else { 1.0 };
+                }
+            }
+        }
+        out.iter_mut().for_each(|z| *z /= shots as f64);
+        Ok(out)
+    }
+}
+
+/// How ⟨Z⟩ is read off the circuit: exactly, or from `shots` measurements drawn from `rng`.
+pub enum Readout<'a> {
+    Exact,
+    Shots { shots: usize, rng: &'a mut Rng },
+}
+
+/// ⟨Z_i⟩ of one sample under `noise`, read as `readout` says.
+pub fn expectations(
+    circuit: &Circuit,
+    theta: &[f64],
+    inputs: &[f64],
+    noise: &Noise,
+    readout: &mut Readout,
+) -> Result<Vec<f64>, NoiseError> {
+    let rho = DensityMatrix::run(circuit, theta, inputs, 1, noise)?;
+    match readout {
+        Readout::Exact => Ok(rho.expectations(noise.readout)),
+        Readout::Shots { shots, rng } => rho.sample_expectations(*shots, noise.readout, rng),
+    }
+}
+
+/// Expectations and both Jacobians of one sample under `noise`, by the two-term parameter-shift
+/// rule on the density matrix. The rule stays exact with channels between the gates: ⟨Z⟩ is
+/// still a sinusoid of each rotation's angle, of frequency 1/2, whatever linear maps come before
+/// and after it. With shots, every value is an estimate from that many shots, as a quantum
+/// processor would give it.
+pub fn jacobians(circuit: &Circuit, theta: &[f64], inputs: &[f64], noise: &Noise, readout: &mut Readout) -> Result<Jacobians, NoiseError> {
+    circuit.check(theta, inputs, 1)?;
+    let n = circuit.qubits();
+    let expectations = self::expectations(circuit, theta, inputs, noise, readout)?;
+    let mut angles = theta.to_vec();
+    let mut theta_columns = Vec::with_capacity(theta.len());
+    for j in 0..theta.len() {
+        theta_columns.push(shift_rule(&mut angles, j, |t| self::expectations(circuit, t, inputs, noise, readout))?);
+    }
+    let mut angles = inputs.to_vec();
+    let mut input_columns = Vec::with_capacity(inputs.len());
+    for k in 0..inputs.len() {
+        input_columns.push(shift_rule(&mut angles, k, |x| self::expectations(circuit, theta, x, noise, readout))?);
+    }
+    // Columns d<Z>/d angle to rows d<Z_i>/d angles.
+    let rows = |columns: &[Vec<f64>]| -> Vec<Vec<f64>> { (0..n).map(|i| columns.iter().map(|c| c[i]).collect()).collect() };
+    let (jacobian_theta, jacobian_inputs) = (rows(&theta_columns), rows(&input_columns));
+    Ok(Jacobians { expectations, theta: jacobian_theta, inputs: jacobian_inputs })
+}
+
+/// (f(a + pi/2) - f(a - pi/2)) / 2 for angle `index` of `angles`, f giving every ⟨Z_i⟩.
+fn shift_rule(angles: &mut [f64], index: usize, mut f: impl FnMut(&[f64]) -> Result<Vec<f64>, NoiseError>) -> Result<Vec<f64>, NoiseError> {
+    let original = angles[index];
+    angles[index] = original + FRAC_PI_2;
+    let plus = f(angles)?;
+    angles[index] = original - FRAC_PI_2;
+    let minus = f(angles)?;
+    angles[index] = original;
+    Ok(plus.iter().zip(&minus).map(|(p, m)| (p - m) / 2.0).collect())
+}

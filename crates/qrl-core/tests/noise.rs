@@ -1,0 +1,178 @@
+//! The circuit under noise against cirq's density-matrix simulator (tests/data/noise), against the
+//! state vector without noise, and shots against the exact expectations they estimate.
+
+use qrl_core::circuit::{Circuit, Workspace};
+use qrl_core::noise::{self, DensityMatrix, Noise, NoiseError, Readout};
+use qrl_core::rng::Rng;
+use serde::Deserialize;
+
+#[derive(Deserialize)]
+struct NoisyCase {
+    qubits: usize,
+    layers: usize,
+    theta: Vec<f64>,
+    inputs: Vec<f64>,
+    noise: Noise,
+    expectations: Vec<f64>,
+    noiseless_expectations: Vec<f64>,
+}
+
+fn cirq_cases() -> Vec<NoisyCase> {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/data/noise/cases.json");
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    serde_json::from_str(&text).expect("cases.json parses")
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+}
+
+fn state_vector(circuit: &Circuit, theta: &[f64], inputs: &[f64], batch: usize) -> Vec<f64> {
+    let mut out = vec![0.0; batch * circuit.qubits()];
+    circuit.forward(&mut Workspace::default(), theta, inputs, batch, &mut out).unwrap();
+    out
+}
+
+#[test]
+fn every_cirq_noise_case_matches_and_without_noise_equals_the_state_vector() {
+    let cases = cirq_cases();
+    assert!(cases.iter().any(|c| c.noise.depolarizing_2q > 0.0 && c.noise.amplitude_damping > 0.0 && c.noise.readout > 0.0));
+    for (k, case) in cases.iter().enumerate() {
+        let circuit = Circuit::new(case.qubits, case.layers).unwrap();
+        let rho = DensityMatrix::run(&circuit, &case.theta, &case.inputs, 1, &case.noise).unwrap();
+        let noisy = rho.expectations(case.noise.readout);
+        // Both are exact simulations: they agree to rounding (2e-15), the noise moves ⟨Z⟩ by 0.03 to 0.4.
+        assert!(max_abs_diff(&noisy, &case.expectations) < 1e-12, "case {k}: {noisy:?} vs cirq {:?}", case.expectations);
+        assert!((rho.traces()[0] - 1.0).abs() < 1e-12, "case {k}: the channels keep the trace");
+        let clean = DensityMatrix::run(&circuit, &case.theta, &case.inputs, 1, &Noise::default()).unwrap();
+        let exact = state_vector(&circuit, &case.theta, &case.inputs, 1);
+        assert!(max_abs_diff(&clean.expectations(0.0), &exact) < 1e-12, "case {k}: noiseless, the two simulators agree");
+        assert!(max_abs_diff(&exact, &case.noiseless_expectations) < 1e-10, "case {k}: and equal cirq's");
+    }
+}
+
+#[test]
+fn a_batch_is_each_sample_alone_and_noise_shrinks_the_bloch_vectors() {
+    let circuit = Circuit::new(4, 2).unwrap();
+    let mut rng = Rng::seed(3);
+    let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.normal()).collect();
+    let inputs: Vec<f64> = (0..3 * circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
+    let noise = Noise { depolarizing: 0.01, depolarizing_2q: 0.02, amplitude_damping: 0.005, readout: 0.0 };
+    let batch = DensityMatrix::run(&circuit, &theta, &inputs, 3, &noise).unwrap();
+    let nl = circuit.num_inputs();
+    for s in 0..3 {
+        let alone = DensityMatrix::run(&circuit, &theta, &inputs[s * nl..(s + 1) * nl], 1, &noise).unwrap();
+        assert_eq!(&batch.expectations(0.0)[s * 4..(s + 1) * 4], &alone.expectations(0.0)[..]);
+        assert_eq!(batch.bloch_vectors(s), alone.bloch_vectors(0));
+        // Noiseless, a qubit's Bloch vector is the state vector's; with noise it is shorter.
+        let pure = DensityMatrix::run(&circuit, &theta, &inputs[s * nl..(s + 1) * nl], 1, &Noise::default()).unwrap();
+        let expected = circuit.bloch_vectors(&theta, &inputs[s * nl..(s + 1) * nl]).unwrap();
+        for (q, (got, want)) in pure.bloch_vectors(0).iter().zip(&expected).enumerate() {
+            assert!(max_abs_diff(got, want) < 1e-12, "qubit {q}: {got:?} vs the state vector's {want:?}");
+        }
+        let length = |v: &[f64; 3]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        for (noisy, clean) in alone.bloch_vectors(0).iter().zip(pure.bloch_vectors(0)) {
+            assert!(length(noisy) < length(&clean), "a noisy qubit is more mixed: {noisy:?} vs {clean:?}");
+        }
+    }
+}
+
+#[test]
+fn full_depolarising_and_full_damping_reach_their_fixed_points() {
+    let circuit = Circuit::new(2, 1).unwrap();
+    let theta = vec![0.3; circuit.num_theta()];
+    let inputs = vec![0.7; circuit.num_inputs()];
+    // p1 = 3/4 turns every qubit after every rotation into I/2: nothing is left to measure.
+    let mixed = DensityMatrix::run(&circuit, &theta, &inputs, 1, &Noise { depolarizing: 0.75, ..Noise::default() }).unwrap();
+    assert!(mixed.expectations(0.0).iter().all(|z| z.abs() < 1e-12), "{:?}", mixed.expectations(0.0));
+    // gamma = 1 after the last gates leaves |0…0>.
+    let ground = DensityMatrix::run(&circuit, &theta, &inputs, 1, &Noise { amplitude_damping: 1.0, ..Noise::default() }).unwrap();
+    assert!(ground.expectations(0.0).iter().all(|z| (z - 1.0).abs() < 1e-12));
+    assert!(ground.expectations(0.25).iter().all(|z| (z - 0.5).abs() < 1e-12), "readout 1/4: 1 - 2r");
+}
+
+#[test]
+fn shots_estimate_the_exact_expectations_with_the_binomial_spread() {
+    let circuit = Circuit::new(4, 4).unwrap();
+    let mut rng = Rng::seed(11);
+    let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.normal()).collect();
+    let inputs: Vec<f64> = (0..circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
+    let noise = Noise { depolarizing: 1e-3, depolarizing_2q: 1e-2, amplitude_damping: 3e-4, readout: 1e-2 };
+    let rho = DensityMatrix::run(&circuit, &theta, &inputs, 1, &noise).unwrap();
+    let exact = rho.expectations(noise.readout);
+    let (shots, draws) = (100, 400);
+    let mut sampler = Rng::stream(5, "shots");
+    let estimates: Vec<Vec<f64>> = (0..draws).map(|_| rho.sample_expectations(shots, noise.readout, &mut sampler).unwrap()).collect();
+    for i in 0..4 {
+        let values: Vec<f64> = estimates.iter().map(|e| e[i]).collect();
+        let mean = values.iter().sum::<f64>() / draws as f64;
+        let variance = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (draws - 1) as f64;
+        let binomial = (1.0 - exact[i] * exact[i]) / shots as f64;
+        // The mean of 400 draws lies within 4 standard errors; the variance within 25% of (1 - z^2)/N.
+        assert!((mean - exact[i]).abs() < 4.0 * (binomial / draws as f64).sqrt(), "qubit {i}: mean {mean}, exact {}", exact[i]);
+        assert!((variance / binomial - 1.0).abs() < 0.25, "qubit {i}: variance {variance}, binomial {binomial}");
+        assert!(values.iter().all(|v| (v * shots as f64).fract().abs() < 1e-9), "a count of ±1s over {shots}");
+    }
+    let again = rho.sample_expectations(shots, noise.readout, &mut Rng::stream(5, "shots")).unwrap();
+    assert_eq!(again, estimates[0], "the same seed, the same shots");
+    let one = rho.sample_expectations(1, 0.0, &mut sampler).unwrap();
+    assert!(one.iter().all(|z| z.abs() == 1.0), "one shot reads ±1: {one:?}");
+    assert_eq!(rho.sample_expectations(0, 0.0, &mut sampler), Err(NoiseError::Shots));
+}
+
+#[test]
+fn bad_noise_is_named() {
+    let circuit = Circuit::new(2, 1).unwrap();
+    let (theta, inputs) = (vec![0.0; circuit.num_theta()], vec![0.0; circuit.num_inputs()]);
+    let run = |noise: Noise| DensityMatrix::run(&circuit, &theta, &inputs, 1, &noise).unwrap_err().to_string();
+    assert_eq!(run(Noise { readout: 1.5, ..Noise::default() }), "noise.readout must be a probability between 0 and 1, got 1.5");
+    assert_eq!(
+        run(Noise { depolarizing: f64::NAN, ..Noise::default() }),
+        "noise.depolarizing must be a probability between 0 and 1, got NaN"
+    );
+    let big = Circuit::new(11, 1).unwrap();
+    let err = DensityMatrix::run(&big, &vec![0.0; big.num_theta()], &vec![0.0; big.num_inputs()], 1, &Noise::default()).unwrap_err();
+    assert_eq!(err, NoiseError::Qubits(11));
+    let err = serde_json::from_str::<Noise>(r#"{"depolarising": 0.1}"#).unwrap_err().to_string();
+    assert!(err.contains("unknown field `depolarising`"), "{err}");
+}
+
+#[test]
+fn parameter_shift_under_noise_is_the_derivative_of_the_density_matrix() {
+    let circuit = Circuit::new(3, 2).unwrap();
+    let mut rng = Rng::seed(8);
+    let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.normal()).collect();
+    let inputs: Vec<f64> = (0..circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
+    let noise = Noise { depolarizing: 0.02, depolarizing_2q: 0.05, amplitude_damping: 0.01, readout: 0.03 };
+    let jac = noise::jacobians(&circuit, &theta, &inputs, &noise, &mut Readout::Exact).unwrap();
+    let z = |t: &[f64], x: &[f64]| noise::expectations(&circuit, t, x, &noise, &mut Readout::Exact).unwrap();
+    let h = 1e-5;
+    let central = |plus: Vec<f64>, minus: Vec<f64>| -> Vec<f64> { plus.iter().zip(&minus).map(|(p, m)| (p - m) / (2.0 * h)).collect() };
+    for j in 0..theta.len() {
+        let (mut up, mut down) = (theta.clone(), theta.clone());
+        (up[j], down[j]) = (theta[j] + h, theta[j] - h);
+        let fd = central(z(&up, &inputs), z(&down, &inputs));
+        for (i, fd) in fd.iter().enumerate() {
+            assert!((jac.theta[i][j] - fd).abs() < 1e-8, "d<Z{i}>/d theta{j}: shift {} vs differences {fd}", jac.theta[i][j]);
+        }
+    }
+    for k in 0..inputs.len() {
+        let (mut up, mut down) = (inputs.clone(), inputs.clone());
+        (up[k], down[k]) = (inputs[k] + h, inputs[k] - h);
+        let fd = central(z(&theta, &up), z(&theta, &down));
+        for (i, fd) in fd.iter().enumerate() {
+            assert!((jac.inputs[i][k] - fd).abs() < 1e-8, "d<Z{i}>/d x{k}");
+        }
+    }
+    // Noiseless, it is the state vector's exact Jacobian.
+    let clean = noise::jacobians(&circuit, &theta, &inputs, &Noise::default(), &mut Readout::Exact).unwrap();
+    let adjoint = circuit.jacobians(&theta, &inputs).unwrap();
+    for (a, b) in clean.theta.iter().chain(&clean.inputs).zip(adjoint.theta.iter().chain(&adjoint.inputs)) {
+        assert!(max_abs_diff(a, b) < 1e-12);
+    }
+    // With shots, an estimate of it.
+    let mut sampler = Rng::seed(1);
+    let shot = noise::jacobians(&circuit, &theta, &inputs, &noise, &mut Readout::Shots { shots: 20_000, rng: &mut sampler }).unwrap();
+    assert!(max_abs_diff(&shot.theta[0], &jac.theta[0]) < 0.05, "{:?} vs {:?}", shot.theta[0], jac.theta[0]);
+}
