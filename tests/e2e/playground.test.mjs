@@ -3,6 +3,7 @@
 // stored in the bundled recording, read here without the page's help.
 
 import assert from "node:assert/strict";
+import { execFileSync } from "node:child_process";
 import { mkdir, readFile } from "node:fs/promises";
 import { join } from "node:path";
 import { after, before, test } from "node:test";
@@ -278,6 +279,53 @@ test("a checkpoint and a recording dropped together replace the pair", async () 
   });
   await page.selectOption("#game", "pong");
   await page.waitForFunction(() => document.getElementById("status").textContent.startsWith("pong"));
+});
+
+test("under noise the page's qubits are the native density matrix's, and the setting survives a reload", async () => {
+  const native = await nativeRecording("pong.qrlrec");
+  const theta = await checkpointTensor(join(WEB, "assets", "pong.safetensors"), "pqc.theta");
+  await goTo(40);
+  await page.click("#panel-noise > summary");
+  const hardware = { depolarizing: 1e-3, depolarizing_2q: 1e-2, amplitude_damping: 3e-4, readout: 1e-2 };
+  await page.click("#noise-hardware");
+  await page.fill("#noise-shots", "");
+  await page.dispatchEvent("#noise-shots", "change");
+  const shownZ = () => page.$$eval("#bloch figcaption", (els) => els.map((e) => Number(e.dataset.z)));
+  // The native trainer's density matrix on the recording's latent features of step 40.
+  const train = fileURLToPath(new URL("../../target/release/train", import.meta.url));
+  const input = { qubits: 4, layers: 4, theta, inputs: native.latent.slice(40 * 16, 41 * 16), noise: hardware };
+  const expected = JSON.parse(execFileSync(train, ["circuit", "eval"], { input: JSON.stringify(input) })).expectations;
+  // The page shows <Z> before readout (the state's Bloch vector): the native value over (1 - 2r).
+  const z = await shownZ();
+  z.forEach((v, i) => {
+    assert.ok(Math.abs(v * (1 - 2 * hardware.readout) - expected[i]) < 1e-4, `q${i}: page ${v}, native ${expected[i]}`);
+  });
+  const length = await page.$$eval("#bloch figcaption", (els) => els.map((e) => Number(/\|r\| ([\d.]+)/.exec(e.textContent)[1])));
+  assert.ok(
+    length.every((r) => r < 1),
+    `mixed states sit inside the sphere: ${length}`,
+  );
+  // With shots, each bar shows the range of its re-draws, around the value shown.
+  await page.fill("#noise-shots", "100");
+  await page.dispatchEvent("#noise-shots", "change");
+  await page.waitForFunction(() =>
+    [...document.querySelectorAll("#q-bars .range")].every((r) => !r.hidden && r.dataset.low !== r.dataset.high),
+  );
+  // The setting is in the address: a reload keeps it.
+  await page.waitForFunction(() => location.hash.includes("shots=100") && location.hash.includes("noise="));
+  const again = await browser.newPage();
+  await again.goto(page.url());
+  await again.waitForFunction(() => document.body.dataset.ready === "true", null, { timeout: 60_000 });
+  assert.deepEqual(await again.$$eval(".noise-controls input", (els) => els.map((e) => e.value)), [
+    "100",
+    "0.001",
+    "0.01",
+    "0.0003",
+    "0.01",
+  ]);
+  await again.close();
+  await page.click("#noise-off");
+  await page.click("#panel-noise > summary");
 });
 
 test("at 1440x900 and 1920x1080 the screen, the Q-values, the qubits and the circuit are on one screen", async () => {

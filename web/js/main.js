@@ -5,6 +5,7 @@ import init, { dqnDefaults, learningRateGroups, Model, Replay } from "../pkg/qrl
 import { $, isOpen, panels, say } from "./dom.js";
 import { fetchBytes, gunzipIfNeeded, loadNamed, readUserFiles } from "./files.js";
 import { createFineTune } from "./finetune.js";
+import { createNoise } from "./noise.js";
 import { drawObservation, drawScreen } from "./panels/frames.js";
 import { boxesExtent, drawLatent } from "./panels/latent.js";
 import { bindConvHover, drawConvMaps, drawQ } from "./panels/network.js";
@@ -37,6 +38,19 @@ const shown = {
 
 let fineTune = null;
 let playback = null;
+let noise = null;
+
+// Each action's [lowest, highest] Q over re-drawn shots, or undefined without shots.
+function qSpread(model, observation, actions) {
+  const draws = noise.spreadDraws;
+  if (!draws) return undefined;
+  const q = model.qDraws(observation, draws);
+  return Array.from({ length: actions }, (_, a) => {
+    let [lo, hi] = [Infinity, -Infinity];
+    for (let d = 0; d < draws; d++) [lo, hi] = [Math.min(lo, q[d * actions + a]), Math.max(hi, q[d * actions + a])];
+    return [lo, hi];
+  });
+}
 
 function show(step) {
   const t0 = performance.now();
@@ -46,9 +60,10 @@ function show(step) {
   // A closed panel is not drawn; opening it draws the current frame (see the toggle handler).
   if (isOpen("screen")) drawScreen(replay, recorded.screen);
   if (isOpen("frames")) drawObservation(replay, step);
-  const a = model.analyze(replay.observation(step));
+  const observation = replay.observation(step);
+  const a = model.analyze(observation);
   if (isOpen("conv")) drawConvMaps(model.convMaps());
-  if (isOpen("q")) drawQ(a, recorded, shown.info.action_names, fineTune.updates);
+  if (isOpen("q")) drawQ(a, recorded, shown.info.action_names, fineTune.updates, qSpread(model, observation, a.q.length));
   if (isOpen("qubits")) drawBloch(a.bloch);
   if (isOpen("circuit")) shown.showAngles?.(model.theta(), a.latent);
   if (isOpen("latent")) drawLatent(a.latent, shown.latentBoxes, shown.latentExtent);
@@ -75,6 +90,7 @@ function install(modelBytes, recordingPayload) {
   fineTune.stop();
   shown.model?.free();
   shown.replay?.free();
+  noise.applyTo(model);
   const latentBoxes = replay.latentBoxes();
   Object.assign(shown, {
     model,
@@ -150,6 +166,7 @@ async function openFiles(files) {
 function showFineTuned(bytes) {
   try {
     const model = Model.fromCheckpoint(bytes);
+    noise.applyTo(model);
     shown.model.free();
     Object.assign(shown, { model, modelBytes: bytes });
     show(shown.step);
@@ -174,6 +191,7 @@ function remember() {
     params.set("speed", String(playback.speed));
     params.set("open", Object.keys(panels).filter(isOpen).join(","));
     fineTune.saveTo(params);
+    noise.saveTo(params);
   });
 }
 
@@ -186,6 +204,7 @@ function restore() {
     for (const [name, d] of Object.entries(panels)) d.open = ids.has(name);
   }
   fineTune.restoreFrom(params);
+  noise.restoreFrom(params);
   if (params.has("speed")) playback.speed = Number(params.get("speed")) || 1;
   return { game: params.get("game") in GAMES ? params.get("game") : "pong", step: Math.max(0, Number(params.get("step")) || 0) };
 }
@@ -218,6 +237,13 @@ async function main() {
     source: () => shown,
     onModel: showFineTuned,
     onChange: remember,
+  });
+  noise = createNoise({
+    onChange: () => {
+      if (!shown.model) return;
+      noise.applyTo(shown.model);
+      show(shown.step);
+    },
   });
   playback = createPlayback({ steps: () => shown.replay.steps, step: () => shown.step, go: show, onSpeed: remember });
   bindTimeline(() => shown.replay.steps, show);

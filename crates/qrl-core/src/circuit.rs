@@ -259,39 +259,8 @@ impl Circuit {
         grad_inputs: &mut [f64],
     ) -> Result<(), CircuitError> {
         self.check_backward(theta, inputs, batch, grad_out, grad_theta, grad_inputs)?;
-        let n = self.qubits;
-        let mut plus = vec![0.0; batch * n];
-        let mut minus = vec![0.0; batch * n];
-        // Weighted difference of the two shifted runs, per sample.
-        let shifted = |plus: &[f64], minus: &[f64], s: usize| -> f64 {
-            (0..n).map(|i| grad_out[s * n + i] * (plus[s * n + i] - minus[s * n + i]) / 2.0).sum()
-        };
-        let mut shifted_theta = theta.to_vec();
-        for j in 0..theta.len() {
-            shifted_theta[j] = theta[j] + FRAC_PI_2;
-            self.forward(ws, &shifted_theta, inputs, batch, &mut plus)?;
-            shifted_theta[j] = theta[j] - FRAC_PI_2;
-            self.forward(ws, &shifted_theta, inputs, batch, &mut minus)?;
-            shifted_theta[j] = theta[j];
-            grad_theta[j] = (0..batch).map(|s| shifted(&plus, &minus, s)).sum();
-        }
-        // Each input drives one gate of its own sample only, so shifting input k of every sample
-        // at once gives all samples' derivatives for k in two batched runs.
-        let nl = self.num_inputs();
-        let mut shifted_inputs = inputs.to_vec();
-        for k in 0..nl {
-            for (sign, out) in [(1.0, &mut plus), (-1.0, &mut minus)] {
-                for s in 0..batch {
-                    shifted_inputs[s * nl + k] = inputs[s * nl + k] + sign * FRAC_PI_2;
-                }
-                self.forward(ws, theta, &shifted_inputs, batch, out)?;
-            }
-            for s in 0..batch {
-                shifted_inputs[s * nl + k] = inputs[s * nl + k];
-                grad_inputs[s * nl + k] = shifted(&plus, &minus, s);
-            }
-        }
-        Ok(())
+        let forward = |t: &[f64], x: &[f64], out: &mut [f64]| self.forward(ws, t, x, batch, out);
+        parameter_shift_vjp(self.qubits, self.num_inputs(), theta, inputs, batch, grad_out, grad_theta, grad_inputs, forward)
     }
 
     /// Expectations and both full Jacobians of one sample, by the adjoint method.
@@ -485,6 +454,54 @@ fn check_values(what: &'static str, values: &[f64], expected: usize) -> Result<(
         Some(index) => Err(CircuitError::NotFinite { what, index, value: values[index] }),
         None => Ok(()),
     }
+}
+
+/// The vector-Jacobian product by the two-term parameter-shift rule, the circuit read by
+/// `forward(theta, inputs, out)` (exactly, under noise or from shots): every angle is shifted by
+/// +-pi/2 and the batch run again. Each input drives one gate of its own sample only, so input k
+/// of every sample is shifted at once, two batched runs for all samples' derivatives for k.
+/// The caller has checked the lengths.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn parameter_shift_vjp<E>(
+    qubits: usize,
+    num_inputs: usize,
+    theta: &[f64],
+    inputs: &[f64],
+    batch: usize,
+    grad_out: &[f64],
+    grad_theta: &mut [f64],
+    grad_inputs: &mut [f64],
+    mut forward: impl FnMut(&[f64], &[f64], &mut [f64]) -> Result<(), E>,
+) -> Result<(), E> {
+    let (n, nl) = (qubits, num_inputs);
+    let (mut plus, mut minus) = (vec![0.0; batch * n], vec![0.0; batch * n]);
+    // Sample s's share of the product: sum_i g_si (plus_si - minus_si) / 2.
+    let weighted = |plus: &[f64], minus: &[f64], s: usize| -> f64 {
+        (0..n).map(|i| grad_out[s * n + i] * (plus[s * n + i] - minus[s * n + i]) / 2.0).sum()
+    };
+    let mut shifted = theta.to_vec();
+    for j in 0..theta.len() {
+        shifted[j] = theta[j] + FRAC_PI_2;
+        forward(&shifted, inputs, &mut plus)?;
+        shifted[j] = theta[j] - FRAC_PI_2;
+        forward(&shifted, inputs, &mut minus)?;
+        shifted[j] = theta[j];
+        grad_theta[j] = (0..batch).map(|s| weighted(&plus, &minus, s)).sum();
+    }
+    let mut shifted = inputs.to_vec();
+    for k in 0..nl {
+        for (sign, out) in [(1.0, &mut plus), (-1.0, &mut minus)] {
+            for s in 0..batch {
+                shifted[s * nl + k] = inputs[s * nl + k] + sign * FRAC_PI_2;
+            }
+            forward(theta, &shifted, out)?;
+        }
+        for s in 0..batch {
+            shifted[s * nl + k] = inputs[s * nl + k];
+            grad_inputs[s * nl + k] = weighted(&plus, &minus, s);
+        }
+    }
+    Ok(())
 }
 
 /// Calls `f(a0, a1)` for every pair of basis states that differ only in bit `qubit` (a0 has it 0).

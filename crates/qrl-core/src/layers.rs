@@ -9,6 +9,7 @@
 
 use crate::circuit::{Circuit, Workspace};
 use crate::linalg::{gemm, transpose, Operand};
+use crate::noise::{DensityMatrix, Measurement, NoiseError};
 use crate::rng::Rng;
 
 /// A named trainable tensor with its gradient. The name's first part (`conv1` of `conv1.weight`)
@@ -369,6 +370,11 @@ pub struct PqcLayer {
     pub theta: Param,
     pub circuit: Circuit,
     pub gradient: CircuitGradient,
+    /// How ⟨Z⟩ is read: exact (the default), or under noise and from shots, then with gradients by
+    /// parameter shift on the density matrix whatever `gradient` says.
+    measurement: Measurement,
+    /// Draws the shots: seeded, so a run under shots repeats.
+    shots_rng: Rng,
     workspace: Workspace,
     input: Vec<f64>,
     output: Vec<f64>,
@@ -386,6 +392,8 @@ impl PqcLayer {
             theta: Param::new(format!("{name}.theta"), vec![circuit.num_theta()], theta),
             circuit,
             gradient,
+            measurement: Measurement::default(),
+            shots_rng: Rng::seed(0),
             workspace: Workspace::default(),
             input: Vec::new(),
             output: Vec::new(),
@@ -400,25 +408,65 @@ impl PqcLayer {
         self.theta.value.iter().map(|&t| t as f64).collect()
     }
 
+    /// Reads ⟨Z⟩ as `measurement` says from now on, shots drawn from a generator seeded by `seed`.
+    pub fn set_measurement(&mut self, measurement: Measurement, seed: u64) -> Result<(), NoiseError> {
+        measurement.validate()?;
+        self.measurement = measurement;
+        self.shots_rng = Rng::stream(seed, "shots");
+        Ok(())
+    }
+
+    pub fn measurement(&self) -> &Measurement {
+        &self.measurement
+    }
+
+    /// Each qubit's Bloch vector for the given input angles (inside the sphere under noise).
+    pub fn bloch_vectors(&self, inputs: &[f64]) -> Result<Vec<[f64; 3]>, NoiseError> {
+        let theta = self.theta_f64();
+        if self.measurement.noise.is_noiseless() {
+            return Ok(self.circuit.bloch_vectors(&theta, inputs)?);
+        }
+        Ok(DensityMatrix::run(&self.circuit, &theta, inputs, 1, &self.measurement.noise)?.bloch_vectors(0))
+    }
+
     /// Fails only on a non-finite input angle (a diverged network upstream).
-    pub fn forward(&mut self, input: &[f32], batch: usize, out: &mut Vec<f32>) -> Result<(), crate::circuit::CircuitError> {
+    pub fn forward(&mut self, input: &[f32], batch: usize, out: &mut Vec<f32>) -> Result<(), NoiseError> {
         self.batch = batch;
         self.input.clear();
         self.input.extend(input.iter().map(|&x| x as f64));
         self.output.resize(batch * self.circuit.qubits(), 0.0);
         let theta = self.theta_f64();
-        self.circuit.forward(&mut self.workspace, &theta, &self.input, batch, &mut self.output)?;
+        if self.measurement.is_exact() {
+            self.circuit.forward(&mut self.workspace, &theta, &self.input, batch, &mut self.output)?;
+        } else {
+            self.measurement.forward(&self.circuit, &theta, &self.input, batch, &mut self.shots_rng, &mut self.output)?;
+        }
         out.clear();
         out.extend(self.output.iter().map(|&z| z as f32));
         Ok(())
     }
 
-    pub fn backward(&mut self, grad_out: &[f32], grad_input: &mut Vec<f32>) -> Result<(), crate::circuit::CircuitError> {
+    pub fn backward(&mut self, grad_out: &[f32], grad_input: &mut Vec<f32>) -> Result<(), NoiseError> {
         self.grad_out.clear();
         self.grad_out.extend(grad_out.iter().map(|&g| g as f64));
         self.grad_theta.resize(self.circuit.num_theta(), 0.0);
         self.grad_input.resize(self.input.len(), 0.0);
         let theta = self.theta_f64();
+        if !self.measurement.is_exact() {
+            let (circuit, m) = (&self.circuit, self.measurement);
+            m.backward(
+                circuit,
+                &theta,
+                &self.input,
+                self.batch,
+                &self.grad_out,
+                &mut self.shots_rng,
+                &mut self.grad_theta,
+                &mut self.grad_input,
+            )?;
+            self.accumulate(grad_input);
+            return Ok(());
+        }
         let backward = match self.gradient {
             CircuitGradient::Adjoint => Circuit::backward,
             CircuitGradient::ParameterShift => Circuit::backward_parameter_shift,
@@ -433,12 +481,17 @@ impl PqcLayer {
             &mut self.grad_theta,
             &mut self.grad_input,
         )?;
+        self.accumulate(grad_input);
+        Ok(())
+    }
+
+    /// Adds the circuit's gradients into theta's and hands the inputs' on.
+    fn accumulate(&mut self, grad_input: &mut Vec<f32>) {
         for (g, &d) in self.theta.grad.iter_mut().zip(&self.grad_theta) {
             *g += d as f32;
         }
         grad_input.clear();
         grad_input.extend(self.grad_input.iter().map(|&g| g as f32));
-        Ok(())
     }
 
     /// The last forward pass's expectations <Z_i>, `[batch, n]`, in f64 as simulated.

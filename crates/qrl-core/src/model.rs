@@ -16,6 +16,7 @@ use crate::circuit::{Circuit, CircuitError};
 use crate::layers::{
     relu_backward, relu_forward, tanh_pi_backward, tanh_pi_forward, CircuitGradient, Conv2d, ConvInput, Linear, Param, PqcLayer,
 };
+use crate::noise::{Measurement, NoiseError};
 use crate::observation::{FRAME_SIDE, OBS_LEN, STACK};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -104,8 +105,20 @@ pub enum ModelError {
     Config(String),
     #[error("circuit: {0}")]
     Circuit(#[from] CircuitError),
+    #[error("{0}")]
+    Noise(NoiseError),
     #[error("observation batch has {got} bytes, expected {expected} ({batch} x 84 x 84 x 4)")]
     Observation { expected: usize, got: usize, batch: usize },
+}
+
+impl From<NoiseError> for ModelError {
+    /// A circuit error stays one, whichever simulator met it.
+    fn from(e: NoiseError) -> Self {
+        match e {
+            NoiseError::Circuit(e) => ModelError::Circuit(e),
+            e => ModelError::Noise(e),
+        }
+    }
 }
 
 // A model holds one head, so the variants' sizes cost nothing worth a Box.
@@ -302,8 +315,17 @@ impl QNetwork {
         let Head::Hybrid { pqc, .. } = &self.head else { return None };
         let nl = self.config.latent_features();
         let angles: Vec<f64> = self.latent.get(b * nl..(b + 1) * nl)?.iter().map(|&x| x as f64).collect();
-        let theta: Vec<f64> = pqc.theta.value.iter().map(|&t| t as f64).collect();
-        pqc.circuit.bloch_vectors(&theta, &angles).ok()
+        pqc.bloch_vectors(&angles).ok()
+    }
+
+    /// Runs the circuit as `measurement` says (hybrid only: other models have no circuit),
+    /// shots drawn from a generator seeded by `seed`.
+    pub fn set_measurement(&mut self, measurement: Measurement, seed: u64) -> Result<(), ModelError> {
+        match &mut self.head {
+            Head::Hybrid { pqc, .. } => pqc.set_measurement(measurement, seed).map_err(ModelError::from),
+            _ if measurement.is_exact() => Ok(()),
+            _ => Err(ModelError::Config(format!("a {} model has no circuit to run under noise or shots", self.config.kind.name()))),
+        }
     }
 
     /// Accumulates dLoss/d parameter into every `Param::grad`, given dLoss/dQ (`[batch, actions]`)

@@ -23,7 +23,7 @@
 //! shots. That is what hardware returns, and it keeps the correlations between the qubits'
 //! estimates that sampling each qubit's marginal alone would lose.
 
-use crate::circuit::{for_each_pair, negate_where, rotate, Axis, Circuit, CircuitError, Gate, Jacobians};
+use crate::circuit::{for_each_pair, negate_where, parameter_shift_vjp, rotate, Axis, Circuit, CircuitError, Gate, Jacobians};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::FRAC_PI_2;
@@ -342,4 +342,80 @@ fn shift_rule(angles: &mut [f64], index: usize, mut f: impl FnMut(&[f64]) -> Res
     let minus = f(angles)?;
     angles[index] = original;
     Ok(plus.iter().zip(&minus).map(|(p, m)| (p - m) / 2.0).collect())
+}
+
+/// How a layer reads the circuit's ⟨Z⟩: the noise it runs under and the shots per estimate (none:
+/// exact). The default is the paper's exact, noiseless circuit.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Measurement {
+    pub noise: Noise,
+    pub shots: Option<usize>,
+}
+
+impl Measurement {
+    pub fn is_exact(&self) -> bool {
+        self.noise.is_noiseless() && self.shots.is_none()
+    }
+
+    pub fn validate(&self) -> Result<(), NoiseError> {
+        self.noise.validate()?;
+        if self.shots == Some(0) {
+            return Err(NoiseError::Shots);
+        }
+        Ok(())
+    }
+
+    /// ⟨Z⟩ of a batch (`out`: `batch` rows of n), shots drawn from `rng`.
+    pub fn forward(
+        &self,
+        circuit: &Circuit,
+        theta: &[f64],
+        inputs: &[f64],
+        batch: usize,
+        rng: &mut Rng,
+        out: &mut [f64],
+    ) -> Result<(), NoiseError> {
+        let rho = DensityMatrix::run(circuit, theta, inputs, batch, &self.noise)?;
+        let z = match self.shots {
+            None => rho.expectations(self.noise.readout),
+            Some(shots) => rho.sample_expectations(shots, self.noise.readout, rng)?,
+        };
+        if out.len() != z.len() {
+            return Err(CircuitError::Length { what: "expectations", expected: z.len(), got: out.len() }.into());
+        }
+        out.copy_from_slice(&z);
+        Ok(())
+    }
+
+    /// The vector-Jacobian product of a batch by the parameter-shift rule, each shifted circuit
+    /// read as [`Measurement::forward`] reads it: dLoss/d theta (summed over the batch) into
+    /// `grad_theta`, dLoss/d x into `grad_inputs`, given `grad_out` = dLoss/d⟨Z⟩.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward(
+        &self,
+        circuit: &Circuit,
+        theta: &[f64],
+        inputs: &[f64],
+        batch: usize,
+        grad_out: &[f64],
+        rng: &mut Rng,
+        grad_theta: &mut [f64],
+        grad_inputs: &mut [f64],
+    ) -> Result<(), NoiseError> {
+        circuit.check(theta, inputs, batch)?;
+        let (n, nl) = (circuit.qubits(), circuit.num_inputs());
+        let lengths = [
+            ("grad_out", grad_out.len(), batch * n),
+            ("grad_theta", grad_theta.len(), theta.len()),
+            ("grad_inputs", grad_inputs.len(), inputs.len()),
+        ];
+        for (what, got, expected) in lengths {
+            if got != expected {
+                return Err(CircuitError::Length { what, expected, got }.into());
+            }
+        }
+        let forward = |t: &[f64], x: &[f64], out: &mut [f64]| self.forward(circuit, t, x, batch, rng, out);
+        parameter_shift_vjp(n, nl, theta, inputs, batch, grad_out, grad_theta, grad_inputs, forward)
+    }
 }

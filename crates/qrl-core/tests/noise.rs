@@ -176,3 +176,54 @@ fn parameter_shift_under_noise_is_the_derivative_of_the_density_matrix() {
     let shot = noise::jacobians(&circuit, &theta, &inputs, &noise, &mut Readout::Shots { shots: 20_000, rng: &mut sampler }).unwrap();
     assert!(max_abs_diff(&shot.theta[0], &jac.theta[0]) < 0.05, "{:?} vs {:?}", shot.theta[0], jac.theta[0]);
 }
+
+#[test]
+fn a_pqc_layer_under_noise_backpropagates_its_density_matrix_and_shots_repeat_by_seed() {
+    use qrl_core::layers::{CircuitGradient, PqcLayer};
+    use qrl_core::noise::Measurement;
+    let mut rng = Rng::seed(2);
+    let mut layer = PqcLayer::new("pqc", Circuit::new(3, 2).unwrap(), CircuitGradient::Adjoint, &mut rng);
+    let noise = Noise { depolarizing: 0.02, depolarizing_2q: 0.05, amplitude_damping: 0.01, readout: 0.03 };
+    layer.set_measurement(Measurement { noise, shots: None }, 0).unwrap();
+    let batch = 2;
+    let x: Vec<f32> = (0..batch * 6).map(|_| rng.range(-2.0, 2.0) as f32).collect();
+    let w: Vec<f32> = (0..batch * 3).map(|_| rng.normal() as f32).collect();
+    // loss = sum w * <Z>, in f64 from the layer's own f64 output.
+    let loss = |layer: &mut PqcLayer, x: &[f32]| -> f64 {
+        let mut out = Vec::new();
+        layer.forward(x, batch, &mut out).unwrap();
+        layer.last_output().iter().zip(&w).map(|(z, &w)| z * w as f64).sum()
+    };
+    loss(&mut layer, &x);
+    let mut grad_x = Vec::new();
+    layer.theta.grad.fill(0.0);
+    layer.backward(&w, &mut grad_x).unwrap();
+    let h = 1e-2_f32; // the layer takes f32 angles: a step f32 resolves, second-order error ~h^2
+    for k in 0..x.len() {
+        let (mut up, mut down) = (x.clone(), x.clone());
+        (up[k], down[k]) = (x[k] + h, x[k] - h);
+        let fd = (loss(&mut layer, &up) - loss(&mut layer, &down)) / (2.0 * h as f64);
+        assert!((grad_x[k] as f64 - fd).abs() < 1e-3, "dL/dx{k}: {} vs {fd}", grad_x[k]);
+    }
+    let theta = layer.theta.value.clone();
+    for j in [0, 7, theta.len() - 1] {
+        layer.theta.value[j] = theta[j] + h;
+        let up = loss(&mut layer, &x);
+        layer.theta.value[j] = theta[j] - h;
+        let down = loss(&mut layer, &x);
+        layer.theta.value[j] = theta[j];
+        let fd = (up - down) / (2.0 * h as f64);
+        assert!((layer.theta.grad[j] as f64 - fd).abs() < 1e-3, "dL/dtheta{j}: {} vs {fd}", layer.theta.grad[j]);
+    }
+    // Shots: the same seed draws the same estimates; and a bad setting is refused by name.
+    let shots = |layer: &mut PqcLayer, seed| {
+        layer.set_measurement(Measurement { noise, shots: Some(50) }, seed).unwrap();
+        let mut out = Vec::new();
+        layer.forward(&x, batch, &mut out).unwrap();
+        out
+    };
+    assert_eq!(shots(&mut layer, 9), shots(&mut layer, 9));
+    assert_ne!(shots(&mut layer, 9), shots(&mut layer, 10));
+    let err = layer.set_measurement(Measurement { noise, shots: Some(0) }, 0).unwrap_err();
+    assert_eq!(err, NoiseError::Shots);
+}

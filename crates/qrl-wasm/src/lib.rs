@@ -8,7 +8,7 @@
 
 use qrl_core::dqn::{Batch, DqnConfig, Learner};
 use qrl_core::model::QNetwork;
-use qrl_core::noise::{DensityMatrix, Noise};
+use qrl_core::noise::{DensityMatrix, Measurement, Noise};
 use qrl_core::observation::{FRAME_LEN, FRAME_SIDE, OBS_LEN, STACK};
 use qrl_core::optim::LearningRates;
 use qrl_core::preprocess::{rgb, SCREEN_HEIGHT, SCREEN_LEN, SCREEN_WIDTH};
@@ -241,6 +241,36 @@ impl Model {
             expectations: self.expectations(),
             bloch: self.net.bloch_vectors(0).unwrap_or_default(),
         })
+    }
+
+    /// Runs the circuit from now on as `{noise: {depolarizing, depolarizing_2q, amplitude_damping,
+    /// readout}, shots, seed}` says (each left out: none; `shots` null: exact ⟨Z⟩), as the trainer
+    /// runs it under the same setting. A model without a circuit takes only the exact setting.
+    #[wasm_bindgen(js_name = setMeasurement)]
+    pub fn set_measurement(&mut self, settings: JsValue) -> Result<(), JsError> {
+        #[derive(Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct Settings {
+            #[serde(default)]
+            noise: Noise,
+            #[serde(default)]
+            shots: Option<usize>,
+            #[serde(default)]
+            seed: u64,
+        }
+        let s: Settings = serde_wasm_bindgen::from_value(settings).map_err(|e| JsError::new(&format!("measurement: {e}")))?;
+        Ok(self.net.set_measurement(Measurement { noise: s.noise, shots: s.shots }, s.seed)?)
+    }
+
+    /// The Q-values of `draws` forward passes of one observation, `[draws, actions]`: with shots,
+    /// each draws its own; otherwise they are all the same.
+    #[wasm_bindgen(js_name = qDraws)]
+    pub fn q_draws(&mut self, observation: &[u8], draws: usize) -> Result<Vec<f32>, JsError> {
+        let mut out = Vec::new();
+        for _ in 0..draws.min(100) {
+            out.extend(self.forward(observation)?);
+        }
+        Ok(out)
     }
 
     /// Throws unless `replay` was recorded on this model's game with as many actions.

@@ -68,7 +68,9 @@ function qRow(a) {
   bar.className = "bar";
   const fill = document.createElement("span");
   fill.style.background = ACTION_COLOURS[a % ACTION_COLOURS.length];
-  bar.append(fill);
+  const range = document.createElement("i");
+  range.className = "range";
+  bar.append(fill, range);
   const number = document.createElement("output");
   number.className = "q-value";
   number.dataset.action = String(a);
@@ -79,17 +81,27 @@ function qRow(a) {
 }
 
 // The model's Q-values beside the ones the native trainer recorded; `fineTuneUpdates` > 0 says
-// the shown model is no longer the recorded one.
-export function drawQ(analysis, recorded, actionNames, fineTuneUpdates) {
+// the shown model is no longer the recorded one; `spread`, if given, is each action's [lowest,
+// highest] over re-drawn shots.
+export function drawQ(analysis, recorded, actionNames, fineTuneUpdates, spread) {
   const container = $("q-bars");
   const q = analysis.q;
   if (container.children.length !== q.length) container.replaceChildren(...q.map((_, a) => qRow(a)));
-  const scale = Math.max(...q.map(Math.abs), ...recorded.q.map(Math.abs), 1e-6);
+  const scale = Math.max(...q.map(Math.abs), ...recorded.q.map(Math.abs), ...(spread ?? []).flat().map(Math.abs), 1e-6);
+  const at = (v) => 50 + (v / scale) * 50;
   q.forEach((value, a) => {
     const [label, bar, number, tags] = container.children[a].children;
     if (label.textContent !== actionNames[a]) label.textContent = actionNames[a];
-    bar.firstChild.style.left = `${50 + Math.min(0, value / scale) * 50}%`;
-    bar.firstChild.style.width = `${(Math.abs(value) / scale) * 50}%`;
+    const [fill, range] = bar.children;
+    fill.style.left = `${50 + Math.min(0, value / scale) * 50}%`;
+    fill.style.width = `${(Math.abs(value) / scale) * 50}%`;
+    range.hidden = !spread;
+    if (spread) {
+      range.style.left = `${at(spread[a][0])}%`;
+      range.style.width = `${at(spread[a][1]) - at(spread[a][0])}%`;
+      range.dataset.low = String(spread[a][0]);
+      range.dataset.high = String(spread[a][1]);
+    }
     number.value = value.toFixed(5);
     tags.textContent = [a === analysis.greedy ? "greedy" : "", a === recorded.action ? "taken" : ""].filter(Boolean).join(" · ");
   });
