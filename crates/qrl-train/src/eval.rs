@@ -6,6 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use qrl_atari::{AtariEnv, Game, ACTIONS};
 use qrl_core::checkpoint;
 use qrl_core::model::{greedy, QNetwork};
+use qrl_core::noise::{Measurement, Noise};
 use qrl_core::observation::FrameStack;
 use qrl_core::observation::OBS_LEN;
 use qrl_core::rng::Rng;
@@ -38,9 +39,41 @@ pub struct EvalArgs {
     /// repeats come from --seed, so the same seed plays the same games)
     #[arg(long, default_value_t = 0.0)]
     sticky_actions: f32,
+    #[command(flatten)]
+    measurement: MeasurementArgs,
     /// Print one JSON object
     #[arg(long)]
     json: bool,
+}
+
+/// How a hybrid model's circuit is read: exactly (the default, the paper's), or as a quantum
+/// processor would, under noise and from shots (docs/models.md).
+#[derive(Args, Clone)]
+pub struct MeasurementArgs {
+    /// Estimate every <Z> from this many shots (drawn from --seed) instead of exactly
+    #[arg(long)]
+    shots: Option<usize>,
+    /// Run the circuit under noise, `p1,p2,gamma,r`: depolarising after every rotation, two-qubit
+    /// depolarising after every CZ, amplitude damping after every gate, readout bit flip (Skolik
+    /// et al.'s hardware: 0.001,0.01,0.0003,0.01)
+    #[arg(long, value_parser = parse_noise)]
+    noise: Option<Noise>,
+}
+
+fn parse_noise(text: &str) -> Result<Noise, String> {
+    let values: Vec<f64> = text.split(',').map(|v| v.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| format!("{e}"))?;
+    let [depolarizing, depolarizing_2q, amplitude_damping, readout] = values[..] else {
+        return Err(format!("expected four numbers p1,p2,gamma,r, got {}", values.len()));
+    };
+    let noise = Noise { depolarizing, depolarizing_2q, amplitude_damping, readout };
+    noise.validate().map_err(|e| e.to_string())?;
+    Ok(noise)
+}
+
+impl MeasurementArgs {
+    pub fn measurement(&self) -> Measurement {
+        Measurement { noise: self.noise.unwrap_or_default(), shots: self.shots }
+    }
 }
 
 /// Epsilon of the paper's policy at the end of training (docs/paper.md, "Learning").
@@ -78,12 +111,19 @@ pub fn at_least_one(flag: &str, value: u64) -> Result<()> {
     Ok(())
 }
 
-/// A checkpoint's model and game, for playing with `epsilon`-greedy actions.
-pub fn open_player(checkpoint: &Path, epsilon: f64) -> Result<(QNetwork, checkpoint::CheckpointInfo, Game)> {
+/// A checkpoint's model and game, for playing with `epsilon`-greedy actions, its circuit read as
+/// `measurement` says (shots drawn from `seed`).
+pub fn open_player(
+    checkpoint: &Path,
+    epsilon: f64,
+    measurement: &Measurement,
+    seed: u64,
+) -> Result<(QNetwork, checkpoint::CheckpointInfo, Game)> {
     if !(0.0..=1.0).contains(&epsilon) {
         anyhow::bail!("--epsilon must be between 0 and 1, got {epsilon}");
     }
-    let (net, info) = read_checkpoint(checkpoint)?;
+    let (mut net, info) = read_checkpoint(checkpoint)?;
+    net.set_measurement(*measurement, seed).with_context(|| format!("{}", checkpoint.display()))?;
     let game: Game = info.game.parse().map_err(anyhow::Error::msg)?;
     Ok((net, info, game))
 }
@@ -94,7 +134,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     // Every checkpoint is read first, so that a bad one is named before any is played.
     let mut players = Vec::new();
     for path in &args.checkpoint {
-        players.push((path, open_player(path, args.epsilon)?));
+        players.push((path, open_player(path, args.epsilon, &args.measurement.measurement(), args.seed)?));
     }
     let bar = ProgressBar::new((args.episodes * players.len()) as u64);
     bar.set_style(ProgressStyle::with_template("episode {pos}/{len}  {msg}").expect("a valid template"));
@@ -156,6 +196,7 @@ fn report(args: &EvalArgs, path: &Path, info: &checkpoint::CheckpointInfo, game:
             "checkpoint": path.display().to_string(), "game": game.name(), "checkpoint_step": info.step,
             "epsilon": args.epsilon, "seed": args.seed, "sticky_actions": args.sticky_actions, "returns": returns, "lengths": lengths,
             "mean": mean, "std": std, "min": min, "max": max, "cut": cuts, "max_steps": args.max_steps,
+            "noise": args.measurement.noise.unwrap_or_default(), "shots": args.measurement.shots,
         });
         println!("{value}");
     } else {

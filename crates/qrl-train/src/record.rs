@@ -41,7 +41,7 @@ pub struct RecordArgs {
 pub fn run(args: RecordArgs) -> Result<()> {
     at_least_one("--episodes", args.episodes as u64)?;
     at_least_one("--max-steps", args.max_steps as u64)?;
-    let (mut net, info, game) = open_player(&args.checkpoint, args.epsilon)?;
+    let (mut net, info, game) = open_player(&args.checkpoint, args.epsilon, &Default::default(), args.seed)?;
     let mut env = AtariEnv::new(game, args.seed)?;
     env.start_recording();
     let mut rng = Rng::stream(args.seed, "record");

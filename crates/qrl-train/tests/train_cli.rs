@@ -144,6 +144,16 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(bad.stdout.is_empty(), "a bad checkpoint is named before any is played");
     // Greedy, the emulator without sticky actions plays the same game every time; the cut is counted.
+    // On hardware: under Skolik et al.'s noise and 100 shots, repeatable by seed.
+    let hardware = ["--noise", "0.001,0.01,0.0003,0.01", "--shots", "100", "--max-steps", "300"];
+    let noisy = eval_two_episodes(&[&latest], &hardware).remove(0);
+    assert_eq!((noisy["noise"]["depolarizing_2q"].as_f64(), noisy["shots"].as_u64()), (Some(0.01), Some(100)), "{noisy}");
+    assert_eq!(eval_two_episodes(&[&latest], &hardware).remove(0)["returns"], noisy["returns"], "the same seed, the same shots");
+    for (flag, message) in [("0.1,2,0,0", "noise.depolarizing_2q must be a probability"), ("0.1,0.1", "expected four numbers")] {
+        let out = train(&["eval", "--checkpoint", &latest, "--noise", flag]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.code() == Some(2) && stderr.contains(message), "{stderr}");
+    }
     let greedy = eval_two_episodes(&[&latest], &["--epsilon", "0", "--max-steps", "200"]).remove(0);
     assert_eq!(greedy["lengths"], serde_json::json!([200, 200]), "{greedy}");
     assert_eq!(greedy["returns"][0], greedy["returns"][1], "{greedy}");
