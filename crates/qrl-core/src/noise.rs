@@ -26,7 +26,6 @@
 use crate::circuit::{for_each_pair, negate_where, parameter_shift_vjp, rotate, Axis, Circuit, CircuitError, Gate, Jacobians};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
-use std::f64::consts::FRAC_PI_2;
 
 /// Largest circuit the density matrix simulates: 10 qubits is a 2^20-entry matrix per sample.
 pub const MAX_NOISY_QUBITS: usize = 10;
@@ -105,7 +104,7 @@ impl DensityMatrix {
             match *gate {
                 Gate::Rotation { axis, qubit, angle } => {
                     circuit.half_angles(angle, theta, inputs, batch, 1.0, &mut cos, &mut sin);
-                    // conj(R_P(a)) is R_P(-a) for the real-less X and Z generators, R_Y(a) itself.
+                    // conj(R_P(a)) is R_P(-a) for the real X and Z; R_Y(a), a real matrix, is its own.
                     let sign = if axis == Axis::Y { 1.0 } else { -1.0 };
                     sin_conj.clear();
                     sin_conj.extend(sin.iter().map(|s| sign * s));
@@ -287,64 +286,7 @@ impl DensityMatrix {
     }
 }
 
-/// How ⟨Z⟩ is read off the circuit: exactly, or from `shots` measurements drawn from `rng`.
-pub enum Readout<'a> {
-    Exact,
-    Shots { shots: usize, rng: &'a mut Rng },
-}
-
-/// ⟨Z_i⟩ of one sample under `noise`, read as `readout` says.
-pub fn expectations(
-    circuit: &Circuit,
-    theta: &[f64],
-    inputs: &[f64],
-    noise: &Noise,
-    readout: &mut Readout,
-) -> Result<Vec<f64>, NoiseError> {
-    let rho = DensityMatrix::run(circuit, theta, inputs, 1, noise)?;
-    match readout {
-        Readout::Exact => Ok(rho.expectations(noise.readout)),
-        Readout::Shots { shots, rng } => rho.sample_expectations(*shots, noise.readout, rng),
-    }
-}
-
-/// Expectations and both Jacobians of one sample under `noise`, by the two-term parameter-shift
-/// rule on the density matrix. The rule stays exact with channels between the gates: ⟨Z⟩ is
-/// still a sinusoid of each rotation's angle, of frequency 1/2, whatever linear maps come before
-/// and after it. With shots, every value is an estimate from that many shots, as a quantum
-/// processor would give it.
-pub fn jacobians(circuit: &Circuit, theta: &[f64], inputs: &[f64], noise: &Noise, readout: &mut Readout) -> Result<Jacobians, NoiseError> {
-    circuit.check(theta, inputs, 1)?;
-    let n = circuit.qubits();
-    let expectations = self::expectations(circuit, theta, inputs, noise, readout)?;
-    let mut angles = theta.to_vec();
-    let mut theta_columns = Vec::with_capacity(theta.len());
-    for j in 0..theta.len() {
-        theta_columns.push(shift_rule(&mut angles, j, |t| self::expectations(circuit, t, inputs, noise, readout))?);
-    }
-    let mut angles = inputs.to_vec();
-    let mut input_columns = Vec::with_capacity(inputs.len());
-    for k in 0..inputs.len() {
-        input_columns.push(shift_rule(&mut angles, k, |x| self::expectations(circuit, theta, x, noise, readout))?);
-    }
-    // Columns d<Z>/d angle to rows d<Z_i>/d angles.
-    let rows = |columns: &[Vec<f64>]| -> Vec<Vec<f64>> { (0..n).map(|i| columns.iter().map(|c| c[i]).collect()).collect() };
-    let (jacobian_theta, jacobian_inputs) = (rows(&theta_columns), rows(&input_columns));
-    Ok(Jacobians { expectations, theta: jacobian_theta, inputs: jacobian_inputs })
-}
-
-/// (f(a + pi/2) - f(a - pi/2)) / 2 for angle `index` of `angles`, f giving every ⟨Z_i⟩.
-fn shift_rule(angles: &mut [f64], index: usize, mut f: impl FnMut(&[f64]) -> Result<Vec<f64>, NoiseError>) -> Result<Vec<f64>, NoiseError> {
-    let original = angles[index];
-    angles[index] = original + FRAC_PI_2;
-    let plus = f(angles)?;
-    angles[index] = original - FRAC_PI_2;
-    let minus = f(angles)?;
-    angles[index] = original;
-    Ok(plus.iter().zip(&minus).map(|(p, m)| (p - m) / 2.0).collect())
-}
-
-/// How a layer reads the circuit's ⟨Z⟩: the noise it runs under and the shots per estimate (none:
+/// How the circuit's ⟨Z⟩ is read: the noise it runs under and the shots per estimate (none:
 /// exact). The default is the paper's exact, noiseless circuit.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -364,6 +306,24 @@ impl Measurement {
             return Err(NoiseError::Shots);
         }
         Ok(())
+    }
+
+    /// Expectations and both Jacobians of one sample, row i of both by the vector-Jacobian
+    /// product with dLoss/d⟨Z⟩ = e_i ([`Measurement::backward`]); with shots, every value is an
+    /// estimate from that many shots, as a quantum processor would give it.
+    pub fn jacobians(&self, circuit: &Circuit, theta: &[f64], inputs: &[f64], rng: &mut Rng) -> Result<Jacobians, NoiseError> {
+        let n = circuit.qubits();
+        let mut expectations = vec![0.0; n];
+        self.forward(circuit, theta, inputs, 1, rng, &mut expectations)?;
+        let (mut jacobian_theta, mut jacobian_inputs) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        for i in 0..n {
+            let unit: Vec<f64> = (0..n).map(|k| if k == i { 1.0 } else { 0.0 }).collect();
+            let (mut row_theta, mut row_inputs) = (vec![0.0; theta.len()], vec![0.0; inputs.len()]);
+            self.backward(circuit, theta, inputs, 1, &unit, rng, &mut row_theta, &mut row_inputs)?;
+            jacobian_theta.push(row_theta);
+            jacobian_inputs.push(row_inputs);
+        }
+        Ok(Jacobians { expectations, theta: jacobian_theta, inputs: jacobian_inputs })
     }
 
     /// ⟨Z⟩ of a batch (`out`: `batch` rows of n), shots drawn from `rng`.
@@ -390,7 +350,9 @@ impl Measurement {
 
     /// The vector-Jacobian product of a batch by the parameter-shift rule, each shifted circuit
     /// read as [`Measurement::forward`] reads it: dLoss/d theta (summed over the batch) into
-    /// `grad_theta`, dLoss/d x into `grad_inputs`, given `grad_out` = dLoss/d⟨Z⟩.
+    /// `grad_theta`, dLoss/d x into `grad_inputs`, given `grad_out` = dLoss/d⟨Z⟩. The rule stays
+    /// exact with channels between the gates: ⟨Z⟩ is still a sinusoid of each rotation's angle, of
+    /// frequency 1/2, whatever linear maps come before and after it.
     #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,

@@ -2,7 +2,7 @@
 //! state vector without noise, and shots against the exact expectations they estimate.
 
 use qrl_core::circuit::{Circuit, Workspace};
-use qrl_core::noise::{self, DensityMatrix, Noise, NoiseError, Readout};
+use qrl_core::noise::{DensityMatrix, Measurement, Noise, NoiseError};
 use qrl_core::rng::Rng;
 use serde::Deserialize;
 
@@ -145,8 +145,9 @@ fn parameter_shift_under_noise_is_the_derivative_of_the_density_matrix() {
     let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.normal()).collect();
     let inputs: Vec<f64> = (0..circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
     let noise = Noise { depolarizing: 0.02, depolarizing_2q: 0.05, amplitude_damping: 0.01, readout: 0.03 };
-    let jac = noise::jacobians(&circuit, &theta, &inputs, &noise, &mut Readout::Exact).unwrap();
-    let z = |t: &[f64], x: &[f64]| noise::expectations(&circuit, t, x, &noise, &mut Readout::Exact).unwrap();
+    let exact = Measurement { noise, shots: None };
+    let jac = exact.jacobians(&circuit, &theta, &inputs, &mut Rng::seed(0)).unwrap();
+    let z = |t: &[f64], x: &[f64]| DensityMatrix::run(&circuit, t, x, 1, &noise).unwrap().expectations(noise.readout);
     let h = 1e-5;
     let central = |plus: Vec<f64>, minus: Vec<f64>| -> Vec<f64> { plus.iter().zip(&minus).map(|(p, m)| (p - m) / (2.0 * h)).collect() };
     for j in 0..theta.len() {
@@ -166,21 +167,19 @@ fn parameter_shift_under_noise_is_the_derivative_of_the_density_matrix() {
         }
     }
     // Noiseless, it is the state vector's exact Jacobian.
-    let clean = noise::jacobians(&circuit, &theta, &inputs, &Noise::default(), &mut Readout::Exact).unwrap();
+    let clean = Measurement::default().jacobians(&circuit, &theta, &inputs, &mut Rng::seed(0)).unwrap();
     let adjoint = circuit.jacobians(&theta, &inputs).unwrap();
     for (a, b) in clean.theta.iter().chain(&clean.inputs).zip(adjoint.theta.iter().chain(&adjoint.inputs)) {
         assert!(max_abs_diff(a, b) < 1e-12);
     }
     // With shots, an estimate of it.
-    let mut sampler = Rng::seed(1);
-    let shot = noise::jacobians(&circuit, &theta, &inputs, &noise, &mut Readout::Shots { shots: 20_000, rng: &mut sampler }).unwrap();
+    let shot = Measurement { noise, shots: Some(20_000) }.jacobians(&circuit, &theta, &inputs, &mut Rng::seed(1)).unwrap();
     assert!(max_abs_diff(&shot.theta[0], &jac.theta[0]) < 0.05, "{:?} vs {:?}", shot.theta[0], jac.theta[0]);
 }
 
 #[test]
 fn a_pqc_layer_under_noise_backpropagates_its_density_matrix_and_shots_repeat_by_seed() {
     use qrl_core::layers::{CircuitGradient, PqcLayer};
-    use qrl_core::noise::Measurement;
     let mut rng = Rng::seed(2);
     let mut layer = PqcLayer::new("pqc", Circuit::new(3, 2).unwrap(), CircuitGradient::Adjoint, &mut rng);
     let noise = Noise { depolarizing: 0.02, depolarizing_2q: 0.05, amplitude_damping: 0.01, readout: 0.03 };

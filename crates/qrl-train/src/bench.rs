@@ -5,7 +5,7 @@ use clap::{Args, Subcommand};
 use qrl_core::circuit::{Circuit, Workspace};
 use qrl_core::dqn::{Batch, DqnConfig, Learner};
 use qrl_core::model::ModelConfig;
-use qrl_core::noise::{self, DensityMatrix, Noise, Readout};
+use qrl_core::noise::{DensityMatrix, Measurement, Noise};
 use qrl_core::observation::OBS_LEN;
 use qrl_core::rng::Rng;
 use qrl_core::{linalg, parallel};
@@ -140,8 +140,9 @@ fn bench_circuit() -> Result<()> {
                 DensityMatrix::run(&circuit, &theta, &inputs, batch, &noise).unwrap().expectations(noise.readout);
             });
             let one = &inputs[..circuit.num_inputs()];
+            let exact = Measurement { noise, shots: None };
             let gradient = median_ms(|| {
-                noise::jacobians(&circuit, &theta, one, &noise, &mut Readout::Exact).unwrap();
+                exact.jacobians(&circuit, &theta, one, &mut rng).unwrap();
             });
             for (name, rows, ms) in [("density_matrix_forward", batch, forward), ("density_matrix_jacobians", 1, gradient)] {
                 let row = json!({"name": name, "noise": setting, "qubits": qubits, "layers": layers, "batch": rows, "ms": round_ms(ms)});

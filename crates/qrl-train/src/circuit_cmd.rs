@@ -4,7 +4,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use qrl_core::circuit::Circuit;
 use qrl_core::diagram::{draw, to_qasm};
-use qrl_core::noise::{self, Noise, Readout};
+use qrl_core::noise::{Measurement, Noise};
 use qrl_core::rng::Rng;
 use serde::Deserialize;
 use std::io::Read;
@@ -65,10 +65,7 @@ fn read_input() -> Result<(Circuit, CircuitInput)> {
     std::io::stdin().read_to_string(&mut text).context("reading stdin")?;
     let input: CircuitInput = serde_json::from_str(&text).context("invalid circuit JSON on stdin")?;
     let circuit = Circuit::new(input.qubits, input.layers)?;
-    input.noise.validate()?;
-    if input.shots == Some(0) {
-        return Err(noise::NoiseError::Shots.into());
-    }
+    Measurement { noise: input.noise, shots: input.shots }.validate()?;
     Ok((circuit, input))
 }
 
@@ -77,10 +74,9 @@ pub fn run(args: CircuitArgs) -> Result<()> {
         CircuitCommand::Eval { parameter_shift } => {
             let (circuit, input) = read_input()?;
             let mut rng = Rng::stream(input.seed, "circuit shots");
-            let jacobians = if let Some(shots) = input.shots {
-                noise::jacobians(&circuit, &input.theta, &input.inputs, &input.noise, &mut Readout::Shots { shots, rng: &mut rng })?
-            } else if !input.noise.is_noiseless() {
-                noise::jacobians(&circuit, &input.theta, &input.inputs, &input.noise, &mut Readout::Exact)?
+            let measurement = Measurement { noise: input.noise, shots: input.shots };
+            let jacobians = if !measurement.is_exact() {
+                measurement.jacobians(&circuit, &input.theta, &input.inputs, &mut rng)?
             } else if parameter_shift {
                 circuit.jacobians_parameter_shift(&input.theta, &input.inputs)?
             } else {
