@@ -151,13 +151,12 @@ impl TrainConfig {
 
 /// What a config key means, from the doc of its field: `batch_size`, `lr.post`, `adam.beta1`.
 pub fn key_doc(key: &str) -> Option<&'static str> {
-    let doc = match key.split_once('.') {
+    match key.split_once('.') {
         Some(("lr", group)) => LearningRates::get_field_docs(group).ok(),
         Some(("adam", name)) => AdamConfig::get_field_docs(name).ok(),
         Some(_) => None,
         None => TrainConfig::get_field_docs(key).or_else(|_| DqnConfig::get_field_docs(key)).ok(),
-    };
-    doc.filter(|_| key != "dqn")
+    }
 }
 
 /// Every key of the config with its value in `config`, dotted (`lr.post`), in the file's order.
