@@ -110,16 +110,15 @@ impl DensityMatrix {
                     sin_conj.extend(sin.iter().map(|s| sign * s));
                     rotate(axis, qubit + n, entries, batch, &cos, &sin, &mut rho.re, &mut rho.im);
                     rotate(axis, qubit, entries, batch, &cos, &sin_conj, &mut rho.re, &mut rho.im);
-                    rho.depolarize(qubit, noise.depolarizing);
-                    rho.damp(qubit, noise.amplitude_damping);
+                    rho.depolarize_and_damp(qubit, noise.depolarizing, noise.amplitude_damping);
                 }
                 Gate::Cz { control, target } => {
                     let both = (1 << control) | (1 << target);
                     negate_where(both << n, batch, &mut rho.re, &mut rho.im);
                     negate_where(both, batch, &mut rho.re, &mut rho.im);
                     rho.depolarize_pair(control, target, noise.depolarizing_2q);
-                    rho.damp(control, noise.amplitude_damping);
-                    rho.damp(target, noise.amplitude_damping);
+                    rho.depolarize_and_damp(control, 0.0, noise.amplitude_damping);
+                    rho.depolarize_and_damp(target, 0.0, noise.amplitude_damping);
                 }
             }
         }
@@ -130,56 +129,46 @@ impl DensityMatrix {
         1 << self.qubits
     }
 
-    /// The flat indices of the 2x2 block of qubit q at `v` (whose row and column bit q are 0):
-    /// [(0,0), (0,1), (1,0), (1,1)].
-    fn block(&self, q: usize, v: usize) -> [usize; 4] {
-        let (row, col) = (1 << (q + self.qubits), 1 << q);
-        [v, v | col, v | row, v | row | col]
-    }
-
-    /// Calls `f` with the flat index of every entry whose row and column bits of `mask` are 0.
-    fn for_each_corner(&self, mask: usize, mut f: impl FnMut(usize)) {
+    /// The flat indices whose row and column bits of `mask` are all 0: the corners of the blocks
+    /// a channel on those qubits maps.
+    fn corners(&self, mask: usize) -> impl Iterator<Item = usize> {
         let both = mask | (mask << self.qubits);
-        (0..self.dim() * self.dim()).filter(|v| v & both == 0).for_each(&mut f);
+        (0..self.dim() * self.dim()).filter(move |v| v & both == 0)
     }
 
-    /// Applies the linear map `f` to every 2x2 block of qubit q, sample by sample, on the real and
-    /// the imaginary parts alike (every channel here has real coefficients).
+    /// Applies the linear map `f` to every 2x2 block of qubit q ([[a, b], [c, d]]: row and column
+    /// bit q of the entries), sample by sample, to the real and the imaginary parts alike (every
+    /// channel here has real coefficients).
     fn map_blocks(&mut self, q: usize, f: impl Fn([f64; 4]) -> [f64; 4]) {
-        let batch = self.batch;
-        let mut corners = Vec::new();
-        self.for_each_corner(1 << q, |v| corners.push(v));
-        for v in corners {
-            let block = self.block(q, v);
-            for part in [&mut self.re, &mut self.im] {
+        let (batch, row, col) = (self.batch, 1 << (q + self.qubits), 1 << q);
+        let corners: Vec<usize> = self.corners(1 << q).collect();
+        for part in [&mut self.re, &mut self.im] {
+            for &v in &corners {
+                let at = [v, v | col, v | row, v | row | col].map(|i| i * batch);
                 for s in 0..batch {
-                    let new = f(block.map(|i| part[i * batch + s]));
-                    for (i, value) in block.iter().zip(new) {
-                        part[i * batch + s] = value;
+                    let new = f(at.map(|i| part[i + s]));
+                    for (i, value) in at.iter().zip(new) {
+                        part[i + s] = value;
                     }
                 }
             }
         }
     }
 
-    /// (1-p) rho + p/3 (X rho X + Y rho Y + Z rho Z) on qubit q: on a block [[a, b], [c, d]],
-    /// the diagonal mixes by 2p/3 and the off-diagonal shrinks by 1 - 4p/3.
-    fn depolarize(&mut self, q: usize, p: f64) {
-        if p == 0.0 {
+    /// Depolarising with p, then amplitude damping with gamma, on qubit q, in one pass over the
+    /// blocks [[a, b], [c, d]]. (1-p) rho + p/3 (X rho X + Y rho Y + Z rho Z) mixes the diagonal by
+    /// 2p/3 and shrinks the off-diagonal by 1 - 4p/3; damping gives
+    /// [[a + gamma d, k b], [k c, (1-gamma) d]], k = sqrt(1 - gamma).
+    fn depolarize_and_damp(&mut self, q: usize, p: f64, gamma: f64) {
+        if p == 0.0 && gamma == 0.0 {
             return;
         }
         let (keep, mix, shrink) = (1.0 - 2.0 * p / 3.0, 2.0 * p / 3.0, 1.0 - 4.0 * p / 3.0);
-        self.map_blocks(q, |[a, b, c, d]| [keep * a + mix * d, shrink * b, shrink * c, keep * d + mix * a]);
-    }
-
-    /// Amplitude damping on qubit q: [[a, b], [c, d]] -> [[a + gamma d, k b], [k c, (1-gamma) d]],
-    /// k = sqrt(1 - gamma).
-    fn damp(&mut self, q: usize, gamma: f64) {
-        if gamma == 0.0 {
-            return;
-        }
         let k = (1.0 - gamma).sqrt();
-        self.map_blocks(q, |[a, b, c, d]| [a + gamma * d, k * b, k * c, (1.0 - gamma) * d]);
+        self.map_blocks(q, |[a, b, c, d]| {
+            let (a, d) = (keep * a + mix * d, keep * d + mix * a);
+            [a + gamma * d, k * shrink * b, k * shrink * c, (1.0 - gamma) * d]
+        });
     }
 
     /// The two-qubit depolarising channel on (qa, qb). The 15 non-identity Pauli pairs and the
@@ -193,8 +182,7 @@ impl DensityMatrix {
         let batch = self.batch;
         let n = self.qubits;
         let bits = [0, 1 << qa, 1 << qb, (1 << qa) | (1 << qb)];
-        let mut corners = Vec::new();
-        self.for_each_corner((1 << qa) | (1 << qb), |v| corners.push(v));
+        let corners: Vec<usize> = self.corners((1 << qa) | (1 << qb)).collect();
         for v in corners {
             for part in [&mut self.re, &mut self.im] {
                 for s in 0..batch {
