@@ -23,7 +23,7 @@
 //! shots. That is what hardware returns, and it keeps the correlations between the qubits'
 //! estimates that sampling each qubit's marginal alone would lose.
 
-use crate::circuit::{for_each_pair, negate_where, parameter_shift_vjp, rotate, Axis, Circuit, CircuitError, Gate, Jacobians};
+use crate::circuit::{for_each_pair, negate_where, parameter_shift_vjp, rotate, Angle, Axis, Circuit, CircuitError, Gate, Jacobians};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -90,6 +90,19 @@ impl DensityMatrix {
     /// The state after `circuit` under `noise` (readout error is not part of the state), for
     /// `batch` rows of inputs.
     pub fn run(circuit: &Circuit, theta: &[f64], inputs: &[f64], batch: usize, noise: &Noise) -> Result<Self, NoiseError> {
+        Self::run_keeping(circuit, theta, inputs, batch, noise, |_| {})
+    }
+
+    /// [`DensityMatrix::run`], handing `keep` the state right after each rotation's unitary, before
+    /// the noise that follows it: what the adjoint gradient needs.
+    fn run_keeping(
+        circuit: &Circuit,
+        theta: &[f64],
+        inputs: &[f64],
+        batch: usize,
+        noise: &Noise,
+        mut keep: impl FnMut(&Self),
+    ) -> Result<Self, NoiseError> {
         noise.validate()?;
         circuit.check(theta, inputs, batch)?;
         let n = circuit.qubits();
@@ -110,6 +123,7 @@ impl DensityMatrix {
                     sin_conj.extend(sin.iter().map(|s| sign * s));
                     rotate(axis, qubit + n, entries, batch, &cos, &sin, &mut rho.re, &mut rho.im);
                     rotate(axis, qubit, entries, batch, &cos, &sin_conj, &mut rho.re, &mut rho.im);
+                    keep(&rho);
                     rho.depolarize_and_damp(qubit, noise.depolarizing, noise.amplitude_damping);
                 }
                 Gate::Cz { control, target } => {
@@ -168,6 +182,21 @@ impl DensityMatrix {
         self.map_blocks(q, |[a, b, c, d]| {
             let (a, d) = (keep * a + mix * d, keep * d + mix * a);
             [a + gamma * d, k * shrink * b, k * shrink * c, (1.0 - gamma) * d]
+        });
+    }
+
+    /// The adjoint (Heisenberg picture) of [`DensityMatrix::depolarize_and_damp`], for an
+    /// observable: damping's adjoint [[a, k b], [k c, (1-gamma) d + gamma a]], then depolarising,
+    /// which is its own.
+    fn depolarize_and_damp_adjoint(&mut self, q: usize, p: f64, gamma: f64) {
+        if p == 0.0 && gamma == 0.0 {
+            return;
+        }
+        let (keep, mix, shrink) = (1.0 - 2.0 * p / 3.0, 2.0 * p / 3.0, 1.0 - 4.0 * p / 3.0);
+        let k = (1.0 - gamma).sqrt();
+        self.map_blocks(q, |[a, b, c, d]| {
+            let d = (1.0 - gamma) * d + gamma * a;
+            [keep * a + mix * d, shrink * k * b, shrink * k * c, keep * d + mix * a]
         });
     }
 
@@ -336,13 +365,34 @@ impl Measurement {
         Ok(())
     }
 
-    /// The vector-Jacobian product of a batch by the parameter-shift rule, each shifted circuit
-    /// read as [`Measurement::forward`] reads it: dLoss/d theta (summed over the batch) into
-    /// `grad_theta`, dLoss/d x into `grad_inputs`, given `grad_out` = dLoss/d⟨Z⟩. The rule stays
-    /// exact with channels between the gates: ⟨Z⟩ is still a sinusoid of each rotation's angle, of
-    /// frequency 1/2, whatever linear maps come before and after it.
+    /// The vector-Jacobian product of a batch: dLoss/d theta (summed over the batch) into
+    /// `grad_theta`, dLoss/d x into `grad_inputs`, given `grad_out` = dLoss/d⟨Z⟩. Exact ⟨Z⟩ take
+    /// the adjoint method ([`adjoint_backward`]); with shots, every shifted circuit of the
+    /// parameter-shift rule is measured with them, as hardware would give the gradient.
     #[allow(clippy::too_many_arguments)]
     pub fn backward(
+        &self,
+        circuit: &Circuit,
+        theta: &[f64],
+        inputs: &[f64],
+        batch: usize,
+        grad_out: &[f64],
+        rng: &mut Rng,
+        grad_theta: &mut [f64],
+        grad_inputs: &mut [f64],
+    ) -> Result<(), NoiseError> {
+        match self.shots {
+            None => adjoint_backward(circuit, theta, inputs, batch, &self.noise, grad_out, grad_theta, grad_inputs),
+            Some(_) => self.backward_parameter_shift(circuit, theta, inputs, batch, grad_out, rng, grad_theta, grad_inputs),
+        }
+    }
+
+    /// The vector-Jacobian product by the parameter-shift rule, each shifted circuit read as
+    /// [`Measurement::forward`] reads it. The rule stays exact with channels between the gates:
+    /// ⟨Z⟩ is still a sinusoid of each rotation's angle, of frequency 1/2, whatever linear maps
+    /// come before and after it.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_parameter_shift(
         &self,
         circuit: &Circuit,
         theta: &[f64],
@@ -367,5 +417,104 @@ impl Measurement {
         }
         let forward = |t: &[f64], x: &[f64], out: &mut [f64]| self.forward(circuit, t, x, batch, rng, out);
         parameter_shift_vjp(n, nl, theta, inputs, batch, grad_out, grad_theta, grad_inputs, forward)
+    }
+}
+
+/// The exact vector-Jacobian product of a batch under `noise` (no shots) by the adjoint method on
+/// the density matrix: the observable O = (1-2r) sum_i g_i Z_i is walked back through the adjoint
+/// of every channel and gate (the Heisenberg picture), and a rotation about P whose unitary left
+/// the state sigma has derivative Im Tr(Lambda P sigma), Lambda the observable walked back to just
+/// after it: the density-matrix form of the state vector's Im <lambda|P|psi>. The states sigma are
+/// kept from the forward pass (one per rotation), so it costs about two forward passes.
+#[allow(clippy::too_many_arguments)]
+pub fn adjoint_backward(
+    circuit: &Circuit,
+    theta: &[f64],
+    inputs: &[f64],
+    batch: usize,
+    noise: &Noise,
+    grad_out: &[f64],
+    grad_theta: &mut [f64],
+    grad_inputs: &mut [f64],
+) -> Result<(), NoiseError> {
+    let (n, nl, dim) = (circuit.qubits(), circuit.num_inputs(), circuit.dim());
+    let lengths = [
+        ("grad_out", grad_out.len(), batch * n),
+        ("grad_theta", grad_theta.len(), theta.len()),
+        ("grad_inputs", grad_inputs.len(), inputs.len()),
+    ];
+    for (what, got, expected) in lengths {
+        if got != expected {
+            return Err(CircuitError::Length { what, expected, got }.into());
+        }
+    }
+    let mut kept = Vec::new();
+    let mut observable = DensityMatrix::run_keeping(circuit, theta, inputs, batch, noise, |sigma| kept.push(sigma.clone()))?;
+    // Lambda = O, diagonal.
+    observable.re.fill(0.0);
+    observable.im.fill(0.0);
+    for a in 0..dim {
+        for s in 0..batch {
+            let weight: f64 = (0..n).map(|i| if a >> i & 1 == 0 { grad_out[s * n + i] } else { -grad_out[s * n + i] }).sum();
+            observable.re[(a * dim + a) * batch + s] = (1.0 - 2.0 * noise.readout) * weight;
+        }
+    }
+    grad_theta.fill(0.0);
+    let entries = dim * dim;
+    let (mut cos, mut sin, mut sin_conj, mut grad) = (Vec::new(), Vec::new(), Vec::new(), vec![0.0; batch]);
+    let lambda = &mut observable;
+    for gate in circuit.gates().iter().rev() {
+        match *gate {
+            Gate::Rotation { axis, qubit, angle } => {
+                lambda.depolarize_and_damp_adjoint(qubit, noise.depolarizing, noise.amplitude_damping);
+                let sigma = kept.pop().expect("a state kept for every rotation");
+                trace_lambda_p_sigma_im(lambda, axis, qubit, &sigma, &mut grad);
+                match angle {
+                    Angle::Theta(j) => grad_theta[j] = grad.iter().sum(),
+                    Angle::Input(k) => (0..batch).for_each(|s| grad_inputs[s * nl + k] = grad[s]),
+                }
+                // Lambda <- U† Lambda U: the inverse rotation on rows and its conjugate on columns.
+                circuit.half_angles(angle, theta, inputs, batch, -1.0, &mut cos, &mut sin);
+                let sign = if axis == Axis::Y { 1.0 } else { -1.0 };
+                sin_conj.clear();
+                sin_conj.extend(sin.iter().map(|s| sign * s));
+                rotate(axis, qubit + n, entries, batch, &cos, &sin, &mut lambda.re, &mut lambda.im);
+                rotate(axis, qubit, entries, batch, &cos, &sin_conj, &mut lambda.re, &mut lambda.im);
+            }
+            Gate::Cz { control, target } => {
+                lambda.depolarize_and_damp_adjoint(target, 0.0, noise.amplitude_damping);
+                lambda.depolarize_and_damp_adjoint(control, 0.0, noise.amplitude_damping);
+                lambda.depolarize_pair(control, target, noise.depolarizing_2q);
+                let both = (1 << control) | (1 << target);
+                negate_where(both << n, batch, &mut lambda.re, &mut lambda.im);
+                negate_where(both, batch, &mut lambda.re, &mut lambda.im);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// grad[s] = Im Tr(Lambda P_q sigma) = Im sum_{r,c} Lambda[r][c] (P_q sigma)[c][r], per sample.
+fn trace_lambda_p_sigma_im(lambda: &DensityMatrix, axis: Axis, q: usize, sigma: &DensityMatrix, grad: &mut [f64]) {
+    let (dim, batch, m) = (lambda.dim(), lambda.batch, 1 << q);
+    grad.fill(0.0);
+    for r in 0..dim {
+        for c in 0..dim {
+            // (P sigma)[c][r] = coefficient * sigma[source][r].
+            let bit = c & m != 0;
+            let (source, coef_re, coef_im) = match axis {
+                Axis::X => (c ^ m, 1.0, 0.0),
+                Axis::Y => (c ^ m, 0.0, if bit { 1.0 } else { -1.0 }),
+                Axis::Z => (c, if bit { -1.0 } else { 1.0 }, 0.0),
+            };
+            let (l, x) = ((r * dim + c) * batch, (source * dim + r) * batch);
+            for (s, g) in grad.iter_mut().enumerate() {
+                let (lr, li) = (lambda.re[l + s], lambda.im[l + s]);
+                let (sr, si) = (sigma.re[x + s], sigma.im[x + s]);
+                // (coef * sigma) = (cr sr - ci si) + i (cr si + ci sr); Im(Lambda * that).
+                let (pr, pi) = (coef_re * sr - coef_im * si, coef_re * si + coef_im * sr);
+                *g += lr * pi + li * pr;
+            }
+        }
     }
 }

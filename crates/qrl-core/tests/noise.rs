@@ -2,7 +2,7 @@
 //! state vector without noise, and shots against the exact expectations they estimate.
 
 use qrl_core::circuit::{Circuit, Workspace};
-use qrl_core::noise::{DensityMatrix, Measurement, Noise, NoiseError};
+use qrl_core::noise::{self, DensityMatrix, Measurement, Noise, NoiseError};
 use qrl_core::rng::Rng;
 use serde::Deserialize;
 
@@ -225,4 +225,31 @@ fn a_pqc_layer_under_noise_backpropagates_its_density_matrix_and_shots_repeat_by
     assert_ne!(shots(&mut layer, 9), shots(&mut layer, 10));
     let err = layer.set_measurement(Measurement { noise, shots: Some(0) }, 0).unwrap_err();
     assert_eq!(err, NoiseError::Shots);
+}
+
+#[test]
+fn the_density_matrix_adjoint_equals_parameter_shift_with_every_channel() {
+    let circuit = Circuit::new(4, 3).unwrap();
+    let mut rng = Rng::seed(21);
+    let batch = 3;
+    let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.normal()).collect();
+    let inputs: Vec<f64> = (0..batch * circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
+    let grad_out: Vec<f64> = (0..batch * 4).map(|_| rng.normal()).collect();
+    let settings = [
+        Noise::default(),
+        Noise { depolarizing: 0.03, ..Noise::default() },
+        Noise { depolarizing_2q: 0.05, ..Noise::default() },
+        Noise { amplitude_damping: 0.02, ..Noise::default() },
+        Noise { depolarizing: 0.01, depolarizing_2q: 0.04, amplitude_damping: 0.01, readout: 0.05 },
+    ];
+    for noise in settings {
+        let (mut gt_adj, mut gx_adj) = (vec![0.0; theta.len()], vec![0.0; inputs.len()]);
+        noise::adjoint_backward(&circuit, &theta, &inputs, batch, &noise, &grad_out, &mut gt_adj, &mut gx_adj).unwrap();
+        let (mut gt_ps, mut gx_ps) = (vec![0.0; theta.len()], vec![0.0; inputs.len()]);
+        let exact = Measurement { noise, shots: None };
+        exact.backward_parameter_shift(&circuit, &theta, &inputs, batch, &grad_out, &mut Rng::seed(0), &mut gt_ps, &mut gx_ps).unwrap();
+        assert!(max_abs_diff(&gt_adj, &gt_ps) < 1e-12, "{noise:?}: d/d theta {:e}", max_abs_diff(&gt_adj, &gt_ps));
+        assert!(max_abs_diff(&gx_adj, &gx_ps) < 1e-12, "{noise:?}: d/d x {:e}", max_abs_diff(&gx_adj, &gx_ps));
+        assert!(gt_adj.iter().any(|g| g.abs() > 1e-3), "a real gradient");
+    }
 }

@@ -24,8 +24,8 @@ enum BenchWhat {
     /// at once (a few hundred milliseconds), and whether it has AMX-BF16
     Peak,
     /// Forward and forward+backward of the circuit for a batch of 64, at (n, L) = (4, 4) and (6, 6);
-    /// at (4, 4) also on a density matrix, with and without noise, and one sample's Jacobians by
-    /// parameter shift on it
+    /// at (4, 4) also on a density matrix, with and without noise: forward, forward+adjoint
+    /// backward, and one sample's parameter-shift backward
     Circuit,
     /// One DQN update (target forward on s', online forward and backward on s, Adam) at batch 32
     /// and 64, and the action-selection forward pass at batch 1, for q-baseline, c-baseline and
@@ -133,18 +133,30 @@ fn bench_circuit() -> Result<()> {
             continue;
         }
         // The same circuit as a processor would run it: on a density matrix, noiseless and with
-        // Skolik et al.'s hardware setting, and one sample's Jacobians by parameter shift.
+        // Skolik et al.'s hardware setting; its adjoint backward pass on the batch, and the
+        // parameter-shift one (as shots need it) for one sample.
         let hardware = Noise { depolarizing: 1e-3, depolarizing_2q: 1e-2, amplitude_damping: 3e-4, readout: 1e-2 };
         for (setting, noise) in [("none", Noise::default()), ("hardware", hardware)] {
             let forward = median_ms(|| {
                 DensityMatrix::run(&circuit, &theta, &inputs, batch, &noise).unwrap().expectations(noise.readout);
             });
-            let one = &inputs[..circuit.num_inputs()];
             let exact = Measurement { noise, shots: None };
-            let gradient = median_ms(|| {
-                exact.jacobians(&circuit, &theta, one, &mut rng).unwrap();
+            let mut z = vec![0.0; batch * qubits];
+            let forward_backward = median_ms(|| {
+                exact.forward(&circuit, &theta, &inputs, batch, &mut rng, &mut z).unwrap();
+                exact.backward(&circuit, &theta, &inputs, batch, &grad_out, &mut rng, &mut grad_theta, &mut grad_inputs).unwrap();
             });
-            for (name, rows, ms) in [("density_matrix_forward", batch, forward), ("density_matrix_jacobians", 1, gradient)] {
+            let one = &inputs[..circuit.num_inputs()];
+            let shifted = median_ms(|| {
+                let (mut t, mut x) = (vec![0.0; theta.len()], vec![0.0; one.len()]);
+                exact.backward_parameter_shift(&circuit, &theta, one, 1, &grad_out[..qubits], &mut rng, &mut t, &mut x).unwrap();
+            });
+            let rows = [
+                ("density_matrix_forward", batch, forward),
+                ("density_matrix_forward_backward", batch, forward_backward),
+                ("density_matrix_parameter_shift", 1, shifted),
+            ];
+            for (name, rows, ms) in rows {
                 let row = json!({"name": name, "noise": setting, "qubits": qubits, "layers": layers, "batch": rows, "ms": round_ms(ms)});
                 println!("{row}");
             }
