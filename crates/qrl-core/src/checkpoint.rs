@@ -6,6 +6,7 @@
 //! Loading checks everything and says what is wrong; it never panics on any input.
 
 use crate::model::{ModelConfig, QNetwork};
+use crate::noise::Measurement;
 use crate::observation::Preprocessing;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
@@ -29,6 +30,9 @@ pub struct CheckpointInfo {
     /// Environment steps trained.
     pub step: u64,
     pub seed: u64,
+    /// How the circuit was read in training; absent for the paper's exact circuit.
+    #[serde(default, skip_serializing_if = "Measurement::is_exact")]
+    pub measurement: Measurement,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -31,16 +31,16 @@ use serde::{Deserialize, Serialize};
 pub const MAX_NOISY_QUBITS: usize = 10;
 
 /// The strengths of the four channels; all 0 is the noiseless circuit.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, documented::DocumentedFields)]
 #[serde(deny_unknown_fields, default)]
 pub struct Noise {
-    /// p1, after every single-qubit gate.
+    /// p1 of the depolarising channel after every rotation (0: none)
     pub depolarizing: f64,
-    /// p2, after every CZ.
+    /// p2 of the two-qubit depolarising channel after every CZ (0: none)
     pub depolarizing_2q: f64,
-    /// gamma, after every gate, on each qubit it acts on.
+    /// gamma of the amplitude damping after every gate, on each qubit it acts on (0: none)
     pub amplitude_damping: f64,
-    /// r, the probability that a measured bit reads flipped.
+    /// r, the probability that a measured bit reads flipped (0: none)
     pub readout: f64,
 }
 

@@ -8,7 +8,14 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::HashMap;
 
 fn info(model: ModelConfig) -> CheckpointInfo {
-    CheckpointInfo { model, game: "pong".into(), preprocessing: Preprocessing::default(), step: 1234, seed: 7 }
+    CheckpointInfo {
+        model,
+        game: "pong".into(),
+        preprocessing: Preprocessing::default(),
+        step: 1234,
+        seed: 7,
+        measurement: Default::default(),
+    }
 }
 
 fn hybrid_checkpoint() -> (QNetwork, Vec<u8>) {

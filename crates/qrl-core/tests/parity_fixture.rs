@@ -24,7 +24,14 @@ fn stored_parity_values_are_what_the_native_build_computes() {
     if std::env::var_os("QRL_WRITE_FIXTURES").is_some() {
         let model = ModelConfig::hybrid(4, 4, 3);
         let net = QNetwork::new(model.clone(), 2024).unwrap();
-        let info = CheckpointInfo { model, game: "pong".into(), preprocessing: Preprocessing::default(), step: 0, seed: 2024 };
+        let info = CheckpointInfo {
+            model,
+            game: "pong".into(),
+            preprocessing: Preprocessing::default(),
+            step: 0,
+            seed: 2024,
+            measurement: Default::default(),
+        };
         std::fs::write(&checkpoint, save(&net, &info)).unwrap();
         let (mut net, _) = load(&std::fs::read(&checkpoint).unwrap()).unwrap();
         let q = net.forward(&observation(), 1).unwrap().to_vec();

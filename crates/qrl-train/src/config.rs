@@ -12,6 +12,7 @@ use qrl_atari::Game;
 use qrl_core::dqn::{DqnConfig, EpsilonSchedule, UpdateConfig};
 use qrl_core::layers::CircuitGradient;
 use qrl_core::model::{LatentActivation, ModelConfig, ModelKind};
+use qrl_core::noise::{Measurement, Noise};
 use qrl_core::observation::Preprocessing;
 use qrl_core::optim::{AdamConfig, LearningRates};
 use serde::{Deserialize, Serialize};
@@ -43,6 +44,12 @@ pub struct TrainConfig {
     pub latent_activation: LatentActivation,
     /// adjoint (exact, one backward pass) or parameter-shift (exact, two circuits per angle)
     pub circuit_gradient: CircuitGradient,
+    /// The circuit under simulated hardware noise (docs/models.md); all 0 is the paper's circuit
+    #[serde(default)]
+    pub noise: Noise,
+    /// Estimate every <Z> from this many shots, gradients by parameter shift (0: exact, the paper's)
+    #[serde(default)]
+    pub shots: u64,
 
     /// Environment steps of the run; with --resume, trains an ended run on to this step
     pub total_steps: u64,
@@ -75,6 +82,8 @@ impl TrainConfig {
             layers: 4,
             latent_activation: LatentActivation::Linear,
             circuit_gradient: CircuitGradient::Adjoint,
+            noise: Noise::default(),
+            shots: 0,
             total_steps: match game {
                 Game::Pong => 1_000_000,
                 Game::Breakout => 2_500_000,
@@ -98,6 +107,11 @@ impl TrainConfig {
         }
     }
 
+    /// How the circuit's <Z> are read in this run.
+    pub fn measurement(&self) -> Measurement {
+        Measurement { noise: self.noise, shots: (self.shots > 0).then_some(self.shots as usize) }
+    }
+
     pub fn update_config(&self) -> UpdateConfig {
         self.dqn.update_config()
     }
@@ -114,6 +128,10 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
         self.model_config().validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         self.dqn.validate()?;
+        self.noise.validate()?;
+        if !self.measurement().is_exact() && self.model != ModelKind::Hybrid {
+            bail!("noise and shots act on the circuit: a {} model has none", self.model.name());
+        }
         let positive = [
             ("total_steps", self.total_steps),
             ("log_every", self.log_every),
@@ -154,6 +172,7 @@ pub fn key_doc(key: &str) -> Option<&'static str> {
     match key.split_once('.') {
         Some(("lr", group)) => LearningRates::get_field_docs(group).ok(),
         Some(("adam", name)) => AdamConfig::get_field_docs(name).ok(),
+        Some(("noise", name)) => Noise::get_field_docs(name).ok(),
         Some(_) => None,
         None => TrainConfig::get_field_docs(key).or_else(|_| DqnConfig::get_field_docs(key)).ok(),
     }

@@ -95,7 +95,10 @@ impl Run {
         };
         let seed = config.seed;
         let env = AtariEnv::new(config.game, seed)?;
-        let learner = Learner::from_config(config.model_config(), seed, config.update_config())?;
+        let mut learner = Learner::from_config(config.model_config(), seed, config.update_config())?;
+        // Each network draws its own shots.
+        learner.online.set_measurement(config.measurement(), seed)?;
+        learner.target.set_measurement(config.measurement(), seed.wrapping_add(1))?;
         let replay = ReplayMemory::new(config.dqn.replay_capacity, FRAME_LEN);
         let mut run = Self {
             stack: FrameStack::new(&[0; FRAME_LEN]),
@@ -368,6 +371,7 @@ impl Run {
             preprocessing: self.config.preprocessing(),
             step: self.counters.step,
             seed: self.config.seed,
+            measurement: self.config.measurement(),
         }
     }
 

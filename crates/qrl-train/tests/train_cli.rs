@@ -561,3 +561,24 @@ fn bench_peak_prints_the_fp32_peak_per_thread_count_and_the_amx_answer() {
     let amx = rows.iter().find(|r| r["name"] == "peak_amx_bf16").expect("an AMX row");
     assert!(amx["note"].as_str().unwrap().contains("AMX-BF16"), "{amx}");
 }
+
+#[test]
+fn a_run_under_noise_and_shots_learns_and_its_checkpoint_records_how() {
+    let root = tempfile::tempdir().unwrap();
+    let run = root.path().join("noisy");
+    let flags = ["--seed", "3", "--steps", "400", "--noise-depolarizing", "0.01", "--noise-depolarizing-2q", "0.02", "--shots", "50"];
+    ok(train(&[&SMALL[..], &flags, &["--out", run.to_str().unwrap()]].concat()));
+    let bytes = std::fs::read(run.join("checkpoints/latest/model.safetensors")).unwrap();
+    let (_, info) = qrl_core::checkpoint::load(&bytes).unwrap();
+    assert_eq!(
+        (info.measurement.noise.depolarizing, info.measurement.noise.depolarizing_2q, info.measurement.shots),
+        (0.01, 0.02, Some(50))
+    );
+    let [updates, loss] = qrl_train::logs::read_columns(&run.join("train.csv"), ["updates", "loss"]).unwrap();
+    assert!(
+        updates.last().is_some_and(|&u| u > 0.0) && loss.iter().filter(|l| l.is_finite()).count() > 0,
+        "it learned: {updates:?} {loss:?}"
+    );
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(config.contains("shots = 50") && config.contains("depolarizing_2q = 0.02"), "{config}");
+}
