@@ -1,5 +1,6 @@
 // Fine-tuning off the main thread: the trainer's own DQN update (wasm) on a recording's
-// transitions. Messages in: start {checkpoint, recording, settings}, stop, resume, rates {rates}.
+// transitions. Messages in: start {checkpoint, recording, settings, measurement}, stop, resume, rates {rates};
+// `measurement` is how the circuit is read (the noise panel's setting), as in training.
 // Messages out: progress {updates, loss, mean_max_q, active_features}, checkpoint {bytes, final}, error {message};
 // `final` marks the checkpoint sent after a stop, the last one until the next resume.
 import init, { FineTuner, Model, Replay } from "./pkg/qrl_wasm.js";
@@ -41,6 +42,7 @@ self.onmessage = async ({ data }) => {
     if (data.type === "start") {
       await init();
       const model = Model.fromCheckpoint(data.checkpoint);
+      model.setMeasurement(data.measurement ?? {});
       const replay = Replay.fromBytes(data.recording);
       tuner = new FineTuner(model, replay, data.settings);
       model.free();

@@ -7,7 +7,7 @@ import { drawLineChart } from "./panels/chart.js";
 const drawChart = (canvas, values) => drawLineChart(canvas, [{ colour: "#2b7bd6", length: values.length, value: (k) => values[k] }]);
 
 // `groups`: the trainer's learning-rate groups; `defaults`: its DQN hyperparameters;
-// `source()`: the {modelBytes, recordingBytes} to fine-tune; `onModel(bytes, final)`: takes
+// `source()`: the {modelBytes, recordingBytes, measurement} to fine-tune; `onModel(bytes, final)`: takes
 // each snapshot the worker sends and returns whether it could be shown; `onChange()`: a
 // setting changed.
 export function createFineTune({ groups, defaults, source, onModel, onChange }) {
@@ -105,8 +105,8 @@ export function createFineTune({ groups, defaults, source, onModel, onChange }) 
         status.textContent = `the fine-tune worker failed: ${e.message}`;
         stop();
       };
-      const { modelBytes, recordingBytes } = source();
-      ft.worker.postMessage({ type: "start", checkpoint: modelBytes, recording: recordingBytes, settings: settings() });
+      const { modelBytes, recordingBytes, measurement } = source();
+      ft.worker.postMessage({ type: "start", checkpoint: modelBytes, recording: recordingBytes, settings: settings(), measurement });
       ft.started = performance.now();
     } else {
       ft.worker.postMessage({ type: "resume" });

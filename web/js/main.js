@@ -234,7 +234,7 @@ async function main() {
   fineTune = createFineTune({
     groups: learningRateGroups(),
     defaults: dqnDefaults(),
-    source: () => shown,
+    source: () => ({ ...shown, measurement: noise.settings() }),
     onModel: showFineTuned,
     onChange: remember,
   });

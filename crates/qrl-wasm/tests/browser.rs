@@ -255,6 +255,15 @@ fn fine_tuning_in_wasm_runs_the_trainers_update_and_saves_a_loadable_checkpoint(
     let mut original = Model::from_checkpoint(BREAKOUT_CHECKPOINT).unwrap();
     let observation = vec![7u8; 84 * 84 * 4];
     assert_ne!(tuned.forward(&observation).unwrap(), original.forward(&observation).unwrap(), "fine-tuning changed the model");
+    // Under the noise panel's setting the same update runs on the density matrix, shots and all.
+    let mut noisy_model = Model::from_checkpoint(BREAKOUT_CHECKPOINT).unwrap();
+    let hardware = serde_json::json!({"noise": {"depolarizing": 0.001, "depolarizing_2q": 0.01, "amplitude_damping": 0.0003, "readout": 0.01}, "shots": 100});
+    noisy_model.set_measurement(js(&hardware)).unwrap();
+    let mut noisy = FineTuner::new(&noisy_model, &replay, js(&settings)).unwrap();
+    let mut exact = FineTuner::new(&model, &replay, js(&settings)).unwrap();
+    let (noisy, exact): (Progress, Progress) =
+        (serde_wasm_bindgen::from_value(noisy.step(2).unwrap()).unwrap(), serde_wasm_bindgen::from_value(exact.step(2).unwrap()).unwrap());
+    assert!(noisy.loss.is_finite() && noisy.loss != exact.loss, "the same batches, another loss: {} vs {}", noisy.loss, exact.loss);
     // The trainer's own range check, word for word.
     let mut bad = settings.clone();
     bad["dqn"]["lr"]["conv1"] = (-1.0).into();
