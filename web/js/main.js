@@ -40,11 +40,12 @@ let fineTune = null;
 let playback = null;
 let noise = null;
 
-// Each action's [lowest, highest] Q over re-drawn shots, or undefined without shots.
-function qSpread(model, observation, actions) {
+// Each action's [lowest, highest] Q over re-drawn shots of the frame just analysed, or undefined
+// without shots.
+function qSpread(model, actions) {
   const draws = noise.spreadDraws;
   if (!draws) return undefined;
-  const q = model.qDraws(observation, draws);
+  const q = model.qDraws(draws);
   return Array.from({ length: actions }, (_, a) => {
     let [lo, hi] = [Infinity, -Infinity];
     for (let d = 0; d < draws; d++) [lo, hi] = [Math.min(lo, q[d * actions + a]), Math.max(hi, q[d * actions + a])];
@@ -59,11 +60,11 @@ function show(step) {
   const recorded = replay.recorded(step);
   // A closed panel is not drawn; opening it draws the current frame (see the toggle handler).
   if (isOpen("screen")) drawScreen(replay, recorded.screen);
-  if (isOpen("frames")) drawObservation(replay, step);
   const observation = replay.observation(step);
+  if (isOpen("frames")) drawObservation(observation);
   const a = model.analyze(observation);
   if (isOpen("conv")) drawConvMaps(model.convMaps());
-  if (isOpen("q")) drawQ(a, recorded, shown.info.action_names, fineTune.updates, qSpread(model, observation, a.q.length));
+  if (isOpen("q")) drawQ(a, recorded, shown.info.action_names, fineTune.updates, qSpread(model, a.q.length));
   if (isOpen("qubits")) drawBloch(a.bloch);
   if (isOpen("circuit")) shown.showAngles?.(model.theta(), a.latent);
   if (isOpen("latent")) drawLatent(a.latent, shown.latentBoxes, shown.latentExtent);

@@ -181,7 +181,7 @@ impl Circuit {
         check_values("inputs", inputs, batch * self.num_inputs())
     }
 
-    fn check_backward(
+    pub(crate) fn check_backward(
         &self,
         theta: &[f64],
         inputs: &[f64],
@@ -432,7 +432,7 @@ impl Circuit {
         ws.lambda_im.clear();
         for a in 0..self.dim() {
             for s in 0..batch {
-                let weight: f64 = (0..n).map(|i| if a >> i & 1 == 0 { grad_out[s * n + i] } else { -grad_out[s * n + i] }).sum();
+                let weight = z_weight(a, &grad_out[s * n..(s + 1) * n]);
                 ws.lambda_re.push(weight * ws.psi_re[a * batch + s]);
                 ws.lambda_im.push(weight * ws.psi_im[a * batch + s]);
             }
@@ -502,6 +502,12 @@ pub(crate) fn parameter_shift_vjp<E>(
         }
     }
     Ok(())
+}
+
+/// <a| sum_i g_i Z_i |a> for basis state `a`: the observable whose expectation the upstream
+/// gradient `g` weighs.
+pub(crate) fn z_weight(a: usize, g: &[f64]) -> f64 {
+    g.iter().enumerate().map(|(i, g)| if a >> i & 1 == 0 { *g } else { -*g }).sum()
 }
 
 /// Calls `f(a0, a1)` for every pair of basis states that differ only in bit `qubit` (a0 has it 0).

@@ -23,7 +23,9 @@
 //! shots. That is what hardware returns, and it keeps the correlations between the qubits'
 //! estimates that sampling each qubit's marginal alone would lose.
 
-use crate::circuit::{for_each_pair, negate_where, parameter_shift_vjp, rotate, Angle, Axis, Circuit, CircuitError, Gate, Jacobians};
+use crate::circuit::{
+    for_each_pair, negate_where, parameter_shift_vjp, rotate, z_weight, Angle, Axis, Circuit, CircuitError, Gate, Jacobians,
+};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -403,18 +405,8 @@ impl Measurement {
         grad_theta: &mut [f64],
         grad_inputs: &mut [f64],
     ) -> Result<(), NoiseError> {
-        circuit.check(theta, inputs, batch)?;
+        circuit.check_backward(theta, inputs, batch, grad_out, grad_theta, grad_inputs)?;
         let (n, nl) = (circuit.qubits(), circuit.num_inputs());
-        let lengths = [
-            ("grad_out", grad_out.len(), batch * n),
-            ("grad_theta", grad_theta.len(), theta.len()),
-            ("grad_inputs", grad_inputs.len(), inputs.len()),
-        ];
-        for (what, got, expected) in lengths {
-            if got != expected {
-                return Err(CircuitError::Length { what, expected, got }.into());
-            }
-        }
         let forward = |t: &[f64], x: &[f64], out: &mut [f64]| self.forward(circuit, t, x, batch, rng, out);
         parameter_shift_vjp(n, nl, theta, inputs, batch, grad_out, grad_theta, grad_inputs, forward)
     }
@@ -438,16 +430,7 @@ pub fn adjoint_backward(
     grad_inputs: &mut [f64],
 ) -> Result<(), NoiseError> {
     let (n, nl, dim) = (circuit.qubits(), circuit.num_inputs(), circuit.dim());
-    let lengths = [
-        ("grad_out", grad_out.len(), batch * n),
-        ("grad_theta", grad_theta.len(), theta.len()),
-        ("grad_inputs", grad_inputs.len(), inputs.len()),
-    ];
-    for (what, got, expected) in lengths {
-        if got != expected {
-            return Err(CircuitError::Length { what, expected, got }.into());
-        }
-    }
+    circuit.check_backward(theta, inputs, batch, grad_out, grad_theta, grad_inputs)?;
     let mut kept = Vec::new();
     let mut observable = DensityMatrix::run_keeping(circuit, theta, inputs, batch, noise, |sigma| kept.push(sigma.clone()))?;
     // Lambda = O, diagonal.
@@ -455,8 +438,7 @@ pub fn adjoint_backward(
     observable.im.fill(0.0);
     for a in 0..dim {
         for s in 0..batch {
-            let weight: f64 = (0..n).map(|i| if a >> i & 1 == 0 { grad_out[s * n + i] } else { -grad_out[s * n + i] }).sum();
-            observable.re[(a * dim + a) * batch + s] = (1.0 - 2.0 * noise.readout) * weight;
+            observable.re[(a * dim + a) * batch + s] = (1.0 - 2.0 * noise.readout) * z_weight(a, &grad_out[s * n..(s + 1) * n]);
         }
     }
     grad_theta.fill(0.0);

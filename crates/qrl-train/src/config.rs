@@ -283,7 +283,7 @@ fn from_table(table: &Table) -> Result<TrainConfig> {
 fn check_keys(table: &Table, known: &Table, prefix: &str) -> Result<()> {
     for (key, value) in table {
         let Some(expected) = known.get(key) else {
-            let nearest = known.keys().min_by_key(|k| edit_distance(k, key)).filter(|k| edit_distance(k, key) <= 2);
+            let nearest = known.keys().min_by_key(|k| strsim::levenshtein(k, key)).filter(|k| strsim::levenshtein(k, key) <= 2);
             let hint = nearest.map(|k| format!("; did you mean `{prefix}{k}`?")).unwrap_or_default();
             bail!("unknown key `{prefix}{key}`{hint} (`train --help` lists them all)");
         };
@@ -305,22 +305,6 @@ fn check_keys(table: &Table, known: &Table, prefix: &str) -> Result<()> {
         bail!("{prefix}{key} must be {kind}, got {value}");
     }
     Ok(())
-}
-
-/// Levenshtein distance, for suggesting a key.
-fn edit_distance(a: &str, b: &str) -> usize {
-    let b: Vec<char> = b.chars().collect();
-    let mut row: Vec<usize> = (0..=b.len()).collect();
-    for (i, ca) in a.chars().enumerate() {
-        let mut diagonal = row[0];
-        row[0] = i + 1;
-        for (j, &cb) in b.iter().enumerate() {
-            let substitution = diagonal + usize::from(ca != cb);
-            diagonal = row[j + 1];
-            row[j + 1] = substitution.min(row[j] + 1).min(row[j + 1] + 1);
-        }
-    }
-    row[b.len()]
 }
 
 #[cfg(test)]

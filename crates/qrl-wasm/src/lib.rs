@@ -22,6 +22,27 @@ use wasm_bindgen::prelude::*;
 use wasm_bindgen::Clamped;
 use web_sys::{CanvasRenderingContext2d, ImageData};
 
+/// Draws an observation (`84 * 84 * 4` bytes, as [`Replay::observation`] gives it) into four
+/// canvases of 84x84, oldest frame first, in grey.
+#[wasm_bindgen(js_name = drawObservation)]
+pub fn draw_observation(observation: &[u8], canvases: Vec<CanvasRenderingContext2d>) -> Result<(), JsError> {
+    if observation.len() != OBS_LEN || canvases.len() != STACK {
+        return Err(JsError::new(&format!(
+            "an observation is {OBS_LEN} bytes drawn into {STACK} canvases, got {} bytes and {} canvases",
+            observation.len(),
+            canvases.len()
+        )));
+    }
+    let mut rgba = vec![255u8; FRAME_LEN * 4];
+    for (k, canvas) in canvases.iter().enumerate() {
+        for (pixel, stacked) in rgba.chunks_exact_mut(4).zip(observation.chunks_exact(STACK)) {
+            pixel[..3].fill(stacked[k]);
+        }
+        put_pixels(canvas, &rgba, FRAME_SIDE, FRAME_SIDE)?;
+    }
+    Ok(())
+}
+
 /// Puts RGBA pixels into a canvas at its top left.
 fn put_pixels(canvas: &CanvasRenderingContext2d, rgba: &[u8], width: usize, height: usize) -> Result<(), JsError> {
     let js_error = |e: JsValue| JsError::new(&format!("drawing into the canvas: {e:?}"));
@@ -262,15 +283,18 @@ impl Model {
         Ok(self.net.set_measurement(Measurement { noise: s.noise, shots: s.shots }, s.seed)?)
     }
 
-    /// The Q-values of `draws` forward passes of one observation, `[draws, actions]`: with shots,
-    /// each draws its own; otherwise they are all the same.
+    /// The Q-values of the last observation [`Model::forward`] or [`Model::analyze`] saw, read
+    /// `draws` times, `[draws, actions]`: its conv features go through the head as a batch, so
+    /// with shots each row draws its own, and otherwise they are all the same.
     #[wasm_bindgen(js_name = qDraws)]
-    pub fn q_draws(&mut self, observation: &[u8], draws: usize) -> Result<Vec<f32>, JsError> {
-        let mut out = Vec::new();
-        for _ in 0..draws.min(100) {
-            out.extend(self.forward(observation)?);
+    pub fn q_draws(&mut self, draws: usize) -> Result<Vec<f32>, JsError> {
+        let features = self.net.features();
+        if features.is_empty() {
+            return Err(JsError::new("qDraws reads the last observation's features: call analyze first"));
         }
-        Ok(out)
+        let draws = draws.clamp(1, 100);
+        let features = features[..features.len() / self.net.batch()].repeat(draws);
+        Ok(self.net.forward_head(&features, draws)?)
     }
 
     /// Throws unless `replay` was recorded on this model's game with as many actions.
@@ -454,23 +478,6 @@ impl Replay {
     #[wasm_bindgen(js_name = drawScreen)]
     pub fn draw_screen(&self, frame: usize, canvas: &CanvasRenderingContext2d) -> Result<(), JsError> {
         put_pixels(canvas, &self.screen_rgba(frame)?, SCREEN_WIDTH, SCREEN_HEIGHT)
-    }
-
-    /// Draws step `step`'s observation into four canvases of 84x84, oldest frame first, in grey.
-    #[wasm_bindgen(js_name = drawObservation)]
-    pub fn draw_observation(&mut self, step: usize, canvases: Vec<CanvasRenderingContext2d>) -> Result<(), JsError> {
-        if canvases.len() != STACK {
-            return Err(JsError::new(&format!("an observation has {STACK} frames, got {} canvases", canvases.len())));
-        }
-        let observation = self.observation(step)?;
-        let mut rgba = vec![255u8; FRAME_LEN * 4];
-        for (k, canvas) in canvases.iter().enumerate() {
-            for (pixel, stacked) in rgba.chunks_exact_mut(4).zip(observation.chunks_exact(STACK)) {
-                pixel[..3].fill(stacked[k]);
-            }
-            put_pixels(canvas, &rgba, FRAME_SIDE, FRAME_SIDE)?;
-        }
-        Ok(())
     }
 
     /// Step `step`'s observation, 84x84x4 bytes rebuilt from the raw frames by core's pipeline.
