@@ -1,77 +1,21 @@
-//! The paper's Atari environment: the Arcade Learning Environment (ALE 0.6 through `ale-sys`, with
-//! the ROMs the `ale` crate bundles) driven as the authors' `*NoFrameskip-v4` +
-//! `AtariPreprocessing(noop_max=0, frame_skip=4, screen_size=84, terminal_on_life_loss=False)` did:
-//!
-//! - no sticky actions, ALE's own frame skip 1, a fixed random seed;
-//! - each agent step repeats its action for 4 emulator frames and sums their rewards;
-//! - the observation frame is the max-pool of the grey screens of the last two of those frames,
-//!   area-resized to 84x84 (in `qrl-core`, which the browser runs too);
-//! - reset gives the reset screen alone; an episode ends only at game over;
-//! - three actions, NOOP, RIGHT, LEFT (ALE 0, 3, 4);
-//! - Breakout fires automatically after reset and after each lost life that does not end the game:
-//!   one extra 4-frame FIRE step whose frame and reward the agent never sees (under sticky actions,
-//!   repeated until the ball is in play, as the agent has no FIRE of its own).
-//!
-//! Rewards are the raw game score; the reward scale is applied by the learner.
+//! The Arcade Learning Environment (ALE 0.6 through `ale-sys`, with the ROMs the `ale` crate
+//! bundles) as the paper's Atari environment: no sticky actions, ALE's own frame skip 1, a fixed
+//! random seed, and [`qrl_core::atari`]'s wrapper around it (frame skip 4, the pooled 84x84 frame,
+//! Breakout's automatic FIRE), the wrapper the page runs around its own emulator.
 
 mod ale_state;
 
+pub use qrl_core::atari::{Game, Step, ACTIONS, ACTION_NAMES, FRAME_SKIP};
+use qrl_core::atari::{Emulator, Environment, WrapperState};
 use qrl_core::observation::FRAME_LEN;
-use qrl_core::preprocess::{FramePreprocessor, SCREEN_HEIGHT, SCREEN_LEN, SCREEN_WIDTH};
+use qrl_core::preprocess::{SCREEN_HEIGHT, SCREEN_LEN, SCREEN_WIDTH};
 use qrl_core::recording::Screens;
-use serde::{Deserialize, Serialize};
 use std::ffi::CString;
-use std::fmt;
 
-/// ALE action ids of the agent's three actions, in the order of the network's outputs.
-pub const ACTIONS: [i32; 3] = [0, 3, 4];
-pub const ACTION_NAMES: [&str; 3] = ["NOOP", "RIGHT", "LEFT"];
-const FIRE: i32 = 1;
-/// Breakout's RAM byte of the ball's height, 0 while no ball is in play (between a lost life and
-/// the serve); the first FIRE frame serves it.
-const BREAKOUT_BALL_Y: usize = 101;
-/// FIRE steps tried at most for one serve: under sticky actions 0.25 one fails with probability
-/// 0.25^4, so sixteen all fail with 0.25^64.
-const MAX_SERVE_STEPS: usize = 16;
-pub const FRAME_SKIP: usize = 4;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Game {
-    Pong,
-    Breakout,
-}
-
-impl Game {
-    pub const ALL: [Game; 2] = [Game::Pong, Game::Breakout];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Game::Pong => "pong",
-            Game::Breakout => "breakout",
-        }
-    }
-    fn rom(self) -> ale::BundledRom {
-        match self {
-            Game::Pong => ale::BundledRom::Pong,
-            Game::Breakout => ale::BundledRom::Breakout,
-        }
-    }
-    fn auto_fire(self) -> bool {
-        self == Game::Breakout
-    }
-}
-
-impl fmt::Display for Game {
-    fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for Game {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Game::ALL.into_iter().find(|g| g.name() == s.to_lowercase()).ok_or_else(|| format!("unknown game {s:?}: use pong or breakout"))
+fn bundled_rom(game: Game) -> ale::BundledRom {
+    match game {
+        Game::Pong => ale::BundledRom::Pong,
+        Game::Breakout => ale::BundledRom::Breakout,
     }
 }
 
@@ -93,15 +37,6 @@ pub enum EnvError {
     Emulator(&'static str),
     #[error("a saved state of {found} cannot continue a game of {expected}")]
     OtherGame { found: Game, expected: Game },
-}
-
-/// What one agent step returns.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Step {
-    /// Sum of the raw rewards of the step's emulator frames.
-    pub reward: f32,
-    /// The game is over.
-    pub done: bool,
 }
 
 /// The parts of a saved environment: what [`EnvState::new`] checks and [`EnvState::parts`] gives.
@@ -164,23 +99,61 @@ impl EnvState {
     }
 }
 
-/// One emulator with the paper's wrapper around it.
-pub struct AtariEnv {
+/// ALE itself, as the wrapper's emulator.
+struct Ale {
     /// Non-null, from `ALE_new`, with the game's ROM loaded and a 160x210 screen; freed only by
     /// `Drop`. This is the "valid ALE pointer" every call into ALE relies on.
     ale: *mut ale_sys::ALEInterface,
-    game: Game,
-    preprocessor: FramePreprocessor,
-    previous_screen: Vec<u8>,
-    screen: Vec<u8>,
-    frame: Vec<u8>,
-    lives: i32,
-    fresh: bool,
-    /// When recording: every screen since recording began, and the index of the screen that
-    /// made the agent's current frame.
-    recorded: Option<Screens>,
-    agent_screen: usize,
 }
+
+impl Emulator for Ale {
+    fn act(&mut self, action: i32) -> i32 {
+        // SAFETY: a valid ALE pointer; ALE takes any action id (an illegal one as NOOP).
+        unsafe { ale_sys::act(self.ale, action) }
+    }
+
+    fn game_over(&self) -> bool {
+        // SAFETY: a valid ALE pointer.
+        unsafe { ale_sys::game_over(self.ale) }
+    }
+
+    fn lives(&self) -> i32 {
+        // SAFETY: a valid ALE pointer.
+        unsafe { ale_sys::lives(self.ale) }
+    }
+
+    fn ram(&self) -> [u8; 128] {
+        let mut ram = [0; 128];
+        // SAFETY: a valid ALE pointer; the Atari 2600 has 128 bytes of RAM, what getRAM writes.
+        unsafe {
+            debug_assert_eq!(ale_sys::getRAMSize(self.ale), 128);
+            ale_sys::getRAM(self.ale, ram.as_mut_ptr());
+        }
+        ram
+    }
+
+    fn read_screen(&self, out: &mut [u8]) {
+        assert_eq!(out.len(), SCREEN_LEN, "a screen buffer of 210x160");
+        // SAFETY: getScreen writes width x height bytes, which `AtariEnv::with_sticky_actions`
+        // checked are 160x210, into a buffer of SCREEN_LEN bytes (asserted above).
+        unsafe { ale_sys::getScreen(self.ale, out.as_mut_ptr()) };
+    }
+
+    fn reset_game(&mut self) {
+        // SAFETY: a valid ALE pointer.
+        unsafe { ale_sys::reset_game(self.ale) };
+    }
+}
+
+impl Drop for Ale {
+    fn drop(&mut self) {
+        // SAFETY: the pointer came from ALE_new and is freed once.
+        unsafe { ale_sys::ALE_del(self.ale) };
+    }
+}
+
+/// One emulator with the paper's wrapper around it.
+pub struct AtariEnv(Environment<Ale>);
 
 impl AtariEnv {
     /// A new emulator for `game`, seeded, with ALE's console output silenced: the paper's, without
@@ -199,7 +172,7 @@ impl AtariEnv {
             return Err(EnvError::Sticky(sticky));
         }
         let dir = tempfile::tempdir().map_err(|e| EnvError::Rom(game, e))?;
-        let rom = game.rom();
+        let rom = bundled_rom(game);
         let path = dir.path().join(rom.filename());
         std::fs::write(&path, rom.data()).map_err(|e| EnvError::Rom(game, e))?;
         let key = |k: &str| CString::new(k).expect("no NUL in a key");
@@ -217,182 +190,95 @@ impl AtariEnv {
             ale_sys::setFloat(ale, key("repeat_action_probability").as_ptr(), sticky);
             ale_sys::setInt(ale, key("frame_skip").as_ptr(), 1);
             ale_sys::loadROM(ale, path.as_ptr());
-            ale
+            Ale { ale }
         };
         // SAFETY: a valid ALE pointer with a ROM loaded.
-        let screen_size = unsafe { (ale_sys::getScreenWidth(ale) as usize, ale_sys::getScreenHeight(ale) as usize) };
+        let screen_size = unsafe { (ale_sys::getScreenWidth(ale.ale) as usize, ale_sys::getScreenHeight(ale.ale) as usize) };
         if screen_size != (SCREEN_WIDTH, SCREEN_HEIGHT) {
-            // SAFETY: the pointer came from ALE_new and is freed once, here, as no AtariEnv owns it.
-            unsafe { ale_sys::ALE_del(ale) };
             return Err(EnvError::Emulator("ALE's screen is not 160x210"));
         }
-        let mut env = Self {
-            ale,
-            game,
-            preprocessor: FramePreprocessor::default(),
-            previous_screen: vec![0; SCREEN_LEN],
-            screen: vec![0; SCREEN_LEN],
-            frame: vec![0; FRAME_LEN],
-            lives: 0,
-            fresh: true,
-            recorded: None,
-            agent_screen: 0,
-        };
-        env.read_screen();
-        Ok(env)
+        Ok(Self(Environment::new(ale, game)))
     }
 
     pub fn game(&self) -> Game {
-        self.game
-    }
-
-    fn read_screen(&mut self) {
-        std::mem::swap(&mut self.previous_screen, &mut self.screen);
-        // SAFETY: getScreen writes width x height bytes, which `new` checked are 160x210, into a
-        // buffer that holds SCREEN_LEN bytes: both screen buffers are made that long and never
-        // change length (`restore_state` copies into them).
-        unsafe { ale_sys::getScreen(self.ale, self.screen.as_mut_ptr()) };
-        if let Some(recorded) = &mut self.recorded {
-            recorded.push(&self.screen);
-        }
+        self.0.game()
     }
 
     /// Starts keeping every emulator screen (from the current one on), for recordings.
     pub fn start_recording(&mut self) {
-        let mut screens = Screens::default();
-        screens.push(&self.screen);
-        self.recorded = Some(screens);
-        self.agent_screen = 0;
+        self.0.start_recording()
     }
 
     /// The screens kept since `start_recording`, and stops keeping them.
     pub fn take_recorded_screens(&mut self) -> Screens {
-        self.recorded.take().unwrap_or_default()
+        self.0.take_recorded_screens()
     }
 
     /// Index, among the recorded screens, of the newest screen of the agent's current frame.
     pub fn agent_screen(&self) -> usize {
-        self.agent_screen
-    }
-
-    fn recorded_count(&self) -> usize {
-        self.recorded.as_ref().map_or(0, Screens::len)
-    }
-
-    fn lives_now(&self) -> i32 {
-        // SAFETY: a valid ALE pointer.
-        unsafe { ale_sys::lives(self.ale) }
-    }
-
-    fn game_over(&self) -> bool {
-        // SAFETY: a valid ALE pointer.
-        unsafe { ale_sys::game_over(self.ale) }
+        self.0.agent_screen()
     }
 
     /// Starts an episode and returns its first 84x84 frame. The first reset uses the state
     /// loadROM left (as ale-py's reset does); later ones restart the game.
     pub fn reset(&mut self) -> &[u8] {
-        if !self.fresh {
-            // SAFETY: a valid ALE pointer.
-            unsafe { ale_sys::reset_game(self.ale) };
-            self.read_screen();
-        }
-        self.fresh = false;
-        self.preprocessor.frame(&self.screen, &self.screen, &mut self.frame);
-        self.agent_screen = self.recorded_count().saturating_sub(1);
-        self.lives = self.lives_now();
-        if self.game.auto_fire() {
-            self.serve();
-        }
-        &self.frame
-    }
-
-    /// Repeats an ALE action for the frame skip; returns the reward sum and the pooled frame.
-    fn repeat(&mut self, action: i32) -> (f32, bool) {
-        let mut reward = 0;
-        for _ in 0..FRAME_SKIP {
-            // SAFETY: a valid ALE pointer and a legal action id.
-            reward += unsafe { ale_sys::act(self.ale, action) };
-            self.read_screen();
-            if self.game_over() {
-                break;
-            }
-        }
-        (reward as f32, self.game_over())
-    }
-
-    /// Breakout's automatic FIRE: a FIRE step, again while no ball is in play. Without sticky
-    /// actions the first always serves; with them each of its four frames may repeat the agent's
-    /// last action instead, and an agent that has no FIRE would then wait for a serve forever.
-    fn serve(&mut self) {
-        for _ in 0..MAX_SERVE_STEPS {
-            let (_, done) = self.repeat(FIRE);
-            if done || self.ram()[BREAKOUT_BALL_Y] != 0 {
-                break;
-            }
-        }
-    }
-
-    fn ram(&self) -> [u8; 128] {
-        let mut ram = [0; 128];
-        // SAFETY: a valid ALE pointer; the Atari 2600 has 128 bytes of RAM, what getRAM writes.
-        unsafe {
-            debug_assert_eq!(ale_sys::getRAMSize(self.ale), 128);
-            ale_sys::getRAM(self.ale, ram.as_mut_ptr());
-        }
-        ram
+        self.0.reset()
     }
 
     /// One agent step with action index `action` (0 NOOP, 1 RIGHT, 2 LEFT).
     pub fn step(&mut self, action: usize) -> Result<Step, EnvError> {
-        let ale_action = *ACTIONS.get(action).ok_or(EnvError::Action(action))?;
-        let (reward, done) = self.repeat(ale_action);
-        self.preprocessor.frame(&self.previous_screen, &self.screen, &mut self.frame);
-        self.agent_screen = self.recorded_count().saturating_sub(1);
-        let lives = self.lives_now();
-        if self.game.auto_fire() && !done && lives < self.lives {
-            self.serve();
-        }
-        self.lives = lives;
-        Ok(Step { reward, done })
+        self.0.step(action).map_err(|e| EnvError::Action(e.0))
     }
 
     /// The agent's 84x84 frame of the last reset or step.
     pub fn frame(&self) -> &[u8] {
-        &self.frame
+        self.0.frame()
+    }
+
+    /// The emulator's RAM.
+    pub fn ram(&self) -> [u8; 128] {
+        self.0.emulator().ram()
+    }
+
+    /// The lives ALE counted at the last reset or step (0 in Pong, which has none).
+    pub fn lives(&self) -> i32 {
+        self.0.lives()
     }
 
     /// Everything needed to continue this episode exactly: the emulator's system state (RAM,
     /// CPU, TIA and its pseudo-random generator) and the wrapper's own.
     pub fn save_state(&self) -> EnvState {
+        let ale = self.0.emulator().ale;
         // SAFETY: cloneSystemState returns a new state, which is deleted once; encodeState writes
         // encodeStateLen bytes, the buffer's length.
         let emulator = unsafe {
-            let state = ale_sys::cloneSystemState(self.ale);
+            let state = ale_sys::cloneSystemState(ale);
             let len = ale_sys::encodeStateLen(state).max(0) as usize;
             let mut bytes = vec![0u8; len];
             ale_sys::encodeState(state, bytes.as_mut_ptr() as *mut _, len as i32);
             ale_sys::deleteState(state);
             bytes
         };
+        let wrapper = self.0.wrapper_state().clone();
         EnvState(EnvParts {
-            game: self.game,
+            game: self.game(),
             emulator,
-            previous_screen: self.previous_screen.clone(),
-            screen: self.screen.clone(),
-            frame: self.frame.clone(),
-            lives: self.lives,
-            fresh: self.fresh,
+            previous_screen: wrapper.previous_screen,
+            screen: wrapper.screen,
+            frame: wrapper.frame,
+            lives: wrapper.lives,
+            fresh: wrapper.fresh,
         })
     }
 
     /// Continues from a saved state of an environment of the same game.
     pub fn restore_state(&mut self, state: &EnvState) -> Result<(), EnvError> {
         let state = state.parts();
-        if state.game != self.game {
-            return Err(EnvError::OtherGame { found: state.game, expected: self.game });
+        if state.game != self.game() {
+            return Err(EnvError::OtherGame { found: state.game, expected: self.game() });
         }
         let len = i32::try_from(state.emulator.len()).map_err(|_| EnvError::Emulator("a saved emulator state over 2 GiB"))?;
+        let ale = self.0.emulator().ale;
         // SAFETY: decodeState copies `len` bytes from the pointer into a new state, which is
         // deleted once. What ALE then reads from them, its reader throwing on nothing and counting
         // no RAM past its end, rests on their layout being the one ALE writes for this game's ROM:
@@ -400,27 +286,22 @@ impl AtariEnv {
         // (`ale_state`), and its game is this emulator's.
         unsafe {
             let decoded = ale_sys::decodeState(state.emulator.as_ptr() as *const _, len);
-            ale_sys::restoreSystemState(self.ale, decoded);
+            ale_sys::restoreSystemState(ale, decoded);
             ale_sys::deleteState(decoded);
         }
-        // An EnvState's buffers have the lengths of ours (EnvState::new checks them).
-        self.previous_screen.copy_from_slice(&state.previous_screen);
-        self.screen.copy_from_slice(&state.screen);
-        self.frame.copy_from_slice(&state.frame);
-        self.lives = state.lives;
-        self.fresh = state.fresh;
+        // An EnvState's buffers have the wrapper's lengths (EnvState::new checks them).
+        self.0.restore_wrapper_state(&WrapperState {
+            previous_screen: state.previous_screen.clone(),
+            screen: state.screen.clone(),
+            frame: state.frame.clone(),
+            lives: state.lives,
+            fresh: state.fresh,
+        });
         Ok(())
     }
 
     /// The emulator's last screen as 210x160 palette indices (what recordings store).
     pub fn screen(&self) -> &[u8] {
-        &self.screen
-    }
-}
-
-impl Drop for AtariEnv {
-    fn drop(&mut self) {
-        // SAFETY: the pointer came from ALE_new and is freed once.
-        unsafe { ale_sys::ALE_del(self.ale) };
+        self.0.screen()
     }
 }

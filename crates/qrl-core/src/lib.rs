@@ -12,6 +12,8 @@
 //! - [`optim`], [`replay`], [`dqn`]: Adam with per-group learning rates, the replay memory and the DQN
 //!   update;
 //! - [`preprocess`]: Atari screens to 84x84 frames, bit-identical to the authors' OpenCV pipeline;
+//! - [`atari`], [`console`]: the paper's Atari environment around any emulator that acts as ALE does,
+//!   and what ALE does around a bare console (start sequence, paddles, each game's rules from RAM);
 //! - [`checkpoint`], [`recording`]: weights and their description, and recorded games, as bytes;
 //! - [`observation`], [`linalg`], [`parallel`], [`rng`], [`npy`], [`stats`]: frame stacks, matrix
 //!   products, work spread over the cores (results independent of the thread count), the seeded
@@ -21,7 +23,9 @@
 #![deny(unsafe_code)]
 
 pub mod checkpoint;
+pub mod atari;
 pub mod circuit;
+pub mod console;
 pub mod diagram;
 pub mod dqn;
 pub mod layers;

@@ -29,6 +29,13 @@ pub fn greedy(q: &[f32]) -> usize {
     q.iter().enumerate().fold(0, |best, (a, &v)| if v > q[best] { a } else { best })
 }
 
+/// With probability `epsilon` a uniformly random action, otherwise None (act greedily): one
+/// mechanism for training, evaluation, recording and the page's live play, drawing the same
+/// numbers in the same order.
+pub fn explore(rng: &mut Rng, epsilon: f64) -> Option<usize> {
+    (rng.uniform() < epsilon).then(|| rng.below(crate::atari::ACTIONS.len()))
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ModelKind {

@@ -3,9 +3,9 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use qrl_atari::{AtariEnv, Game, ACTIONS};
+use qrl_atari::{AtariEnv, Game};
 use qrl_core::checkpoint;
-use qrl_core::model::{greedy, QNetwork};
+use qrl_core::model::{explore, greedy, QNetwork};
 use qrl_core::noise::{Measurement, Noise};
 use qrl_core::observation::FrameStack;
 use qrl_core::observation::OBS_LEN;
@@ -84,12 +84,6 @@ pub fn read_checkpoint(path: &Path) -> Result<(QNetwork, checkpoint::CheckpointI
     let file = if path.is_dir() { path.join(crate::persist::MODEL_FILE) } else { path.to_path_buf() };
     let bytes = std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
     checkpoint::load(&bytes).with_context(|| format!("{}", file.display()))
-}
-
-/// With probability `epsilon` a uniformly random action, otherwise None (act greedily): one
-/// mechanism for training, evaluation and recording, drawing the same numbers in the same order.
-pub fn explore(rng: &mut Rng, epsilon: f64) -> Option<usize> {
-    (rng.uniform() < epsilon).then(|| rng.below(ACTIONS.len()))
 }
 
 /// The ε-greedy action of `net` on the stacked frames: [`explore`]'s random action, or else the

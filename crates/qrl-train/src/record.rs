@@ -1,11 +1,11 @@
 //! `train record`: play episodes with a checkpoint and write a recording for the playground.
 
-use crate::eval::{at_least_one, explore, open_player};
+use crate::eval::{at_least_one, open_player};
 use anyhow::Result;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use qrl_atari::{AtariEnv, ACTION_NAMES};
-use qrl_core::model::greedy;
+use qrl_core::model::{explore, greedy};
 use qrl_core::observation::FrameStack;
 use qrl_core::observation::OBS_LEN;
 use qrl_core::recording::{EpisodeSummary, Recording};

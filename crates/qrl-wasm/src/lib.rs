@@ -460,14 +460,19 @@ impl Replay {
         }
     }
 
-    /// Frame `frame` as 210x160 RGBA pixels.
-    #[wasm_bindgen(js_name = screenRgba)]
-    pub fn screen_rgba(&self, frame: usize) -> Result<Vec<u8>, JsError> {
+    /// Frame `frame` as the emulator gave it: 210x160 palette indices.
+    pub fn screen(&self, frame: usize) -> Result<Vec<u8>, JsError> {
         if frame >= self.rec.frame_count() {
             return Err(JsError::new(&format!("frame {frame} is past the recording's {} frames", self.rec.frame_count())));
         }
+        Ok(self.rec.screen(frame))
+    }
+
+    /// Frame `frame` as 210x160 RGBA pixels.
+    #[wasm_bindgen(js_name = screenRgba)]
+    pub fn screen_rgba(&self, frame: usize) -> Result<Vec<u8>, JsError> {
         let mut out = vec![0u8; SCREEN_LEN * 4];
-        for (pixel, &index) in out.chunks_exact_mut(4).zip(&self.rec.screen(frame)) {
+        for (pixel, &index) in out.chunks_exact_mut(4).zip(&self.screen(frame)?) {
             pixel.copy_from_slice(&self.rgba[index as usize]);
         }
         Ok(out)
