@@ -5,14 +5,16 @@ import init, { dqnDefaults, learningRateGroups, Model, Replay } from "../pkg/qrl
 import { $, isOpen, panels, say } from "./dom.js";
 import { fetchBytes, gunzipIfNeeded, loadNamed, readUserFiles } from "./files.js";
 import { createFineTune } from "./finetune.js";
+import { createLive } from "./live.js";
 import { createNoise } from "./noise.js";
-import { drawObservation, drawScreen } from "./panels/frames.js";
+import { drawLiveScreen, drawObservation, drawScreen } from "./panels/frames.js";
 import { boxesExtent, drawLatent } from "./panels/latent.js";
 import { bindConvHover, drawConvMaps, drawQ } from "./panels/network.js";
 import { drawBloch, setupDiagram } from "./panels/qubits.js";
 import { bindSurfaces } from "./panels/surface.js";
 import { bindTimeline, drawTimeline, drawTimelineMarker } from "./panels/timeline.js";
 import { createPlayback } from "./playback.js";
+import { acceptRom, isRomFile } from "./roms.js";
 import { readUrl, saveUrl } from "./url.js";
 
 const GAMES = {
@@ -39,6 +41,7 @@ const shown = {
 let fineTune = null;
 let playback = null;
 let noise = null;
+let live = null;
 
 // Each action's [lowest, highest] Q over re-drawn shots of the frame just analysed, or undefined
 // without shots.
@@ -53,6 +56,28 @@ function qSpread(model, actions) {
   });
 }
 
+// The shown model on one observation, and the panels that need nothing else.
+function analyse(observation) {
+  const { model } = shown;
+  if (isOpen("frames")) drawObservation(observation);
+  const a = model.analyze(observation);
+  if (isOpen("conv")) drawConvMaps(model.convMaps());
+  if (isOpen("qubits")) drawBloch(a.bloch);
+  if (isOpen("circuit")) shown.showAngles?.(model.theta(), a.latent);
+  if (isOpen("latent")) drawLatent(a.latent, shown.latentBoxes, shown.latentExtent);
+  return a;
+}
+
+// How long drawing a frame takes, smoothed, and which frame each panel shows, so that a reader
+// (and the e2e test) can tell a skipped panel from a drawn one.
+function drawn(t0, label) {
+  const ms = performance.now() - t0;
+  shown.frameMs = shown.frameMs === undefined ? ms : 0.9 * shown.frameMs + 0.1 * ms;
+  $("timing").textContent = `${shown.frameMs.toFixed(1)} ms per frame`;
+  $("timing").dataset.ms = String(ms);
+  for (const d of Object.values(panels)) if (d.open) d.dataset.drawnStep = label;
+}
+
 function show(step) {
   const t0 = performance.now();
   const { replay, model } = shown;
@@ -60,27 +85,32 @@ function show(step) {
   const recorded = replay.recorded(step);
   // A closed panel is not drawn; opening it draws the current frame (see the toggle handler).
   if (isOpen("screen")) drawScreen(replay, recorded.screen);
-  const observation = replay.observation(step);
-  if (isOpen("frames")) drawObservation(observation);
-  const a = model.analyze(observation);
-  if (isOpen("conv")) drawConvMaps(model.convMaps());
+  const a = analyse(replay.observation(step));
   if (isOpen("q")) drawQ(a, recorded, shown.info.action_names, fineTune.updates, qSpread(model, a.q.length));
-  if (isOpen("qubits")) drawBloch(a.bloch);
-  if (isOpen("circuit")) shown.showAngles?.(model.theta(), a.latent);
-  if (isOpen("latent")) drawLatent(a.latent, shown.latentBoxes, shown.latentExtent);
   drawTimelineMarker(step, replay.steps);
   $("scrub").value = String(step);
   $("step-label").value = `${step} / ${replay.steps - 1}`;
   $("reward-line").textContent =
     `reward ${recorded.reward}${recorded.done ? " · episode ends" : ""}${recorded.episode_start ? " · episode starts" : ""}`;
-  const ms = performance.now() - t0;
-  shown.frameMs = shown.frameMs === undefined ? ms : 0.9 * shown.frameMs + 0.1 * ms;
-  $("timing").textContent = `${shown.frameMs.toFixed(1)} ms per frame`;
-  $("timing").dataset.ms = String(ms);
   document.body.dataset.step = String(step);
-  // Which frame each panel shows, so a reader (and the e2e test) can tell a skipped panel from a drawn one.
-  for (const d of Object.values(panels)) if (d.open) d.dataset.drawnStep = String(step);
+  drawn(t0, String(step));
   remember();
+}
+
+// A live frame: the emulator's screen and the observation the network saw, and the action taken.
+function showLive(frame, a, action) {
+  const t0 = performance.now();
+  if (isOpen("screen")) drawLiveScreen(frame.screen);
+  if (isOpen("q")) drawQ(a, { action }, shown.info.action_names, fineTune.updates, qSpread(shown.model, a.q.length));
+  const step = frame.step;
+  $("reward-line").textContent = step ? `reward ${step.reward}${step.done ? " · game over" : ""}` : "live: a new game";
+  drawn(t0, `live ${step?.steps ?? 0}`);
+}
+
+// Draws the current frame again (the model or its measurement changed): the live game's, or the recording's.
+function redraw() {
+  if (live?.on) live.redraw();
+  else show(shown.step);
 }
 
 // Installs a model and a recording together, or changes nothing and throws.
@@ -134,11 +164,24 @@ async function loadGame(game, step = 0) {
   shown.step = step;
   install(checkpoint, await gunzipIfNeeded(recording, files.recording));
   describe();
+  await live?.restart();
 }
 
 // A user's checkpoint and/or recording, each checked (and against the other) before anything is
 // replaced, so that a bad file leaves the current state.
 async function openFiles(files) {
+  const roms = files.filter((f) => isRomFile(f.name));
+  for (const rom of roms) {
+    try {
+      const game = await acceptRom(new Uint8Array(await rom.arrayBuffer()));
+      say(`${rom.name} is the ${game} ROM ALE plays: kept in this browser for live play.`);
+      if (game !== shown.game) await loadGame(game);
+    } catch (err) {
+      say(`${rom.name} is not used: ${err.message}`, true);
+    }
+  }
+  files = files.filter((f) => !isRomFile(f.name));
+  if (files.length === 0) return;
   try {
     const found = await readUserFiles(files);
     const checkpoint = found.checkpoint ?? { name: "the current checkpoint", bytes: shown.modelBytes };
@@ -170,7 +213,7 @@ function showFineTuned(bytes) {
     noise.applyTo(model);
     shown.model.free();
     Object.assign(shown, { model, modelBytes: bytes });
-    show(shown.step);
+    redraw();
     return true;
   } catch (err) {
     $("ft-status").textContent = `the fine-tuned model could not be loaded: ${err.message}`;
@@ -243,10 +286,11 @@ async function main() {
     onChange: () => {
       if (!shown.model) return;
       noise.applyTo(shown.model);
-      show(shown.step);
+      redraw();
     },
   });
   playback = createPlayback({ steps: () => shown.replay.steps, step: () => shown.step, go: show, onSpeed: remember });
+  live = createLive({ game: () => shown.game, analyse, draw: showLive, onChange: remember });
   bindTimeline(() => shown.replay.steps, show);
   bindConvHover();
   bindSurfaces(() => ({ ...shown }));
@@ -258,7 +302,7 @@ async function main() {
   for (const d of Object.values(panels)) {
     d.addEventListener("toggle", () => {
       remember();
-      if (d.open && shown.replay) show(shown.step);
+      if (d.open && shown.replay) redraw();
     });
   }
   const { game, step } = restore();

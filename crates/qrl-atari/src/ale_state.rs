@@ -29,14 +29,6 @@ use crate::Game;
 const TRUE: u32 = 0xfab1_fab2;
 const FALSE: u32 = 0xbad1_bad2;
 
-/// The md5 of each bundled ROM, as ALE writes it at the head of the system state.
-fn rom_md5(game: Game) -> &'static str {
-    match game {
-        Game::Pong => "60e0ea3cbe0913d39803477945e9e5ec",
-        Game::Breakout => "f34f08e5eb96e500e851a80be3277a56",
-    }
-}
-
 /// What the rest of the wrapper needs from a checked state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct Checked {
@@ -124,8 +116,8 @@ pub(crate) fn check(bytes: &[u8], game: Game) -> Result<Checked, String> {
         return Err("the state holds no system state (not one of cloneSystemState's)".into());
     }
     let md5 = r.string("the ROM's md5")?;
-    if md5 != rom_md5(game).as_bytes() {
-        let other = Game::ALL.into_iter().find(|&g| rom_md5(g).as_bytes() == md5);
+    if md5 != game.rom_md5().as_bytes() {
+        let other = Game::ALL.into_iter().find(|&g| g.rom_md5().as_bytes() == md5);
         return Err(match other {
             Some(other) => format!("it is a state of {other}, not of {game}"),
             None => format!("it is a state of another ROM (md5 {:?}), not of {game}", String::from_utf8_lossy(md5)),

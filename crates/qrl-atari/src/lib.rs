@@ -5,8 +5,8 @@
 
 mod ale_state;
 
-pub use qrl_core::atari::{Game, Step, ACTIONS, ACTION_NAMES, FRAME_SKIP};
 use qrl_core::atari::{Emulator, Environment, WrapperState};
+pub use qrl_core::atari::{Game, Step, ACTIONS, ACTION_NAMES, FRAME_SKIP};
 use qrl_core::observation::FRAME_LEN;
 use qrl_core::preprocess::{SCREEN_HEIGHT, SCREEN_LEN, SCREEN_WIDTH};
 use qrl_core::recording::Screens;

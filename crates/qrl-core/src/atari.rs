@@ -53,6 +53,14 @@ impl Game {
         }
     }
 
+    /// The md5 of the game's ROM, the one ALE knows (and writes at the head of its saved states).
+    pub fn rom_md5(self) -> &'static str {
+        match self {
+            Game::Pong => "60e0ea3cbe0913d39803477945e9e5ec",
+            Game::Breakout => "f34f08e5eb96e500e851a80be3277a56",
+        }
+    }
+
     fn auto_fire(self) -> bool {
         self == Game::Breakout
     }
@@ -173,6 +181,11 @@ impl<E: Emulator> Environment<E> {
     /// The screens kept since `start_recording`, and stops keeping them.
     pub fn take_recorded_screens(&mut self) -> Screens {
         self.recorded.take().unwrap_or_default()
+    }
+
+    /// The screens kept since `start_recording`, if it was called.
+    pub fn recorded_screens(&self) -> Option<&Screens> {
+        self.recorded.as_ref()
     }
 
     /// Index, among the recorded screens, of the newest screen of the agent's current frame.

@@ -22,8 +22,8 @@
 // Unsafe code lives in one module, the vector kernels of the matrix products.
 #![deny(unsafe_code)]
 
-pub mod checkpoint;
 pub mod atari;
+pub mod checkpoint;
 pub mod circuit;
 pub mod console;
 pub mod diagram;

@@ -6,6 +6,9 @@
 
 #![forbid(unsafe_code)]
 
+mod live;
+pub use live::{identify_rom, Explorer, LiveGame};
+
 use qrl_core::dqn::{Batch, DqnConfig, Learner};
 use qrl_core::model::QNetwork;
 use qrl_core::noise::{DensityMatrix, Measurement, Noise};
@@ -41,6 +44,24 @@ pub fn draw_observation(observation: &[u8], canvases: Vec<CanvasRenderingContext
         put_pixels(canvas, &rgba, FRAME_SIDE, FRAME_SIDE)?;
     }
     Ok(())
+}
+
+/// Draws a screen of 210x160 palette indices (a live game's) into a canvas of 160x210.
+#[wasm_bindgen(js_name = drawScreen)]
+pub fn draw_screen(screen: &[u8], canvas: &CanvasRenderingContext2d) -> Result<(), JsError> {
+    if screen.len() != SCREEN_LEN {
+        return Err(JsError::new(&format!("a screen is {SCREEN_LEN} palette indices, got {}", screen.len())));
+    }
+    put_pixels(canvas, &screen_rgba(screen), SCREEN_WIDTH, SCREEN_HEIGHT)
+}
+
+/// A screen's palette indices as RGBA pixels.
+fn screen_rgba(screen: &[u8]) -> Vec<u8> {
+    let palette: [[u8; 4]; 256] = std::array::from_fn(|index| {
+        let [r, g, b] = rgb(index as u8);
+        [r, g, b, 255]
+    });
+    screen.iter().flat_map(|&index| palette[index as usize]).collect()
 }
 
 /// Puts RGBA pixels into a canvas at its top left.
@@ -408,8 +429,6 @@ struct Analysis {
 pub struct Replay {
     rec: Recording,
     cache: FrameCache,
-    /// The console's palette as RGBA, one entry per screen byte.
-    rgba: [[u8; 4]; 256],
 }
 
 #[derive(Serialize)]
@@ -429,11 +448,7 @@ impl Replay {
     /// Parses a recording's payload (the page has already gunzipped the file).
     #[wasm_bindgen(js_name = fromBytes)]
     pub fn from_bytes(payload: &[u8]) -> Result<Replay, JsError> {
-        let rgba = std::array::from_fn(|index| {
-            let [r, g, b] = rgb(index as u8);
-            [r, g, b, 255]
-        });
-        Ok(Replay { rec: Recording::parse(payload)?, cache: FrameCache::default(), rgba })
+        Ok(Replay { rec: Recording::parse(payload)?, cache: FrameCache::default() })
     }
 
     #[wasm_bindgen(getter)]
@@ -471,18 +486,14 @@ impl Replay {
     /// Frame `frame` as 210x160 RGBA pixels.
     #[wasm_bindgen(js_name = screenRgba)]
     pub fn screen_rgba(&self, frame: usize) -> Result<Vec<u8>, JsError> {
-        let mut out = vec![0u8; SCREEN_LEN * 4];
-        for (pixel, &index) in out.chunks_exact_mut(4).zip(&self.screen(frame)?) {
-            pixel.copy_from_slice(&self.rgba[index as usize]);
-        }
-        Ok(out)
+        Ok(screen_rgba(&self.screen(frame)?))
     }
 
     /// Draws frame `frame` into a canvas of 160x210: the pixels go from wasm memory into the
     /// canvas without a copy through JavaScript.
     #[wasm_bindgen(js_name = drawScreen)]
     pub fn draw_screen(&self, frame: usize, canvas: &CanvasRenderingContext2d) -> Result<(), JsError> {
-        put_pixels(canvas, &self.screen_rgba(frame)?, SCREEN_WIDTH, SCREEN_HEIGHT)
+        draw_screen(&self.screen(frame)?, canvas)
     }
 
     /// Step `step`'s observation, 84x84x4 bytes rebuilt from the raw frames by core's pipeline.

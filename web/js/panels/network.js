@@ -80,14 +80,14 @@ function qRow(a) {
   return row;
 }
 
-// The model's Q-values beside the ones the native trainer recorded; `fineTuneUpdates` > 0 says
-// the shown model is no longer the recorded one; `spread`, if given, is each action's [lowest,
-// highest] over re-drawn shots.
+// The model's Q-values beside the ones the native trainer recorded (`recorded.q`; a live game has
+// none, only the action taken); `fineTuneUpdates` > 0 says the shown model is no longer the
+// recorded one; `spread`, if given, is each action's [lowest, highest] over re-drawn shots.
 export function drawQ(analysis, recorded, actionNames, fineTuneUpdates, spread) {
   const container = $("q-bars");
   const q = analysis.q;
   if (container.children.length !== q.length) container.replaceChildren(...q.map((_, a) => qRow(a)));
-  const scale = Math.max(...q.map(Math.abs), ...recorded.q.map(Math.abs), ...(spread ?? []).flat().map(Math.abs), 1e-6);
+  const scale = Math.max(...q.map(Math.abs), ...(recorded.q ?? []).map(Math.abs), ...(spread ?? []).flat().map(Math.abs), 1e-6);
   const at = (v) => 50 + (v / scale) * 50;
   q.forEach((value, a) => {
     const [label, bar, number, tags] = container.children[a].children;
@@ -105,6 +105,11 @@ export function drawQ(analysis, recorded, actionNames, fineTuneUpdates, spread) 
     number.value = value.toFixed(5);
     tags.textContent = [a === analysis.greedy ? "greedy" : "", a === recorded.action ? "taken" : ""].filter(Boolean).join(" · ");
   });
+  if (!recorded.q) {
+    delete container.dataset.maxDiff;
+    $("q-parity").textContent = "live: the shown model's Q-values on the emulator's frames";
+    return;
+  }
   const diff = Math.max(...q.map((v, a) => Math.abs(v - recorded.q[a])));
   container.dataset.maxDiff = String(diff);
   $("q-parity").textContent =
