@@ -72,7 +72,9 @@ test("taking over hands the paddle to the keys, and the readout compares the pla
   await page.waitForFunction(() => Number(document.body.dataset.liveSteps) > 5);
   await page.keyboard.press("t");
   await page.keyboard.down("ArrowLeft");
-  await page.waitForFunction(() => /of \d+ steps/.test(document.getElementById("live-vs").textContent) && Number(document.body.dataset.liveSteps) > 40);
+  await page.waitForFunction(
+    () => /of \d+ steps/.test(document.getElementById("live-vs").textContent) && Number(document.body.dataset.liveSteps) > 40,
+  );
   await page.keyboard.up("ArrowLeft");
   const readout = await page.textContent("#live-vs");
   const [, agrees, steps] = /on (\d+) of (\d+) steps/.exec(readout).map(Number);
