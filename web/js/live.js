@@ -16,9 +16,9 @@ const KEYS = {
 };
 const KEY_HINT = { pong: "↑ ↓", breakout: "← →" };
 
-// `game()`: the shown game; `analyse(observation)`: runs the shown model, draws the panels that
-// need no action, returns {q, greedy, ...}; `draw(frame, analysis, action)`: draws the rest.
-export function createLive({ game, analyse, draw, onChange }) {
+// `game()`: the shown game; `draw(frame, choose)`: runs the shown model on the frame's observation,
+// draws every panel with the action `choose(analysis)` returns, and returns that action.
+export function createLive({ game, draw, onChange }) {
   const state = {
     worker: null,
     on: false, // live mode (else the recording plays)
@@ -73,18 +73,7 @@ export function createLive({ game, analyse, draw, onChange }) {
   function onFrame(frame) {
     state.waiting = false;
     state.frame = frame;
-    const analysis = analyse(frame.observation);
-    // The agent draws its ε-greedy action on every step, also while the player plays, so that its
-    // random stream stays the one `train eval` draws.
-    const agent = state.explorer.choose(analysis.q, epsilon());
-    let action = agent;
-    if (state.human) {
-      action = humanAction();
-      state.humanSteps++;
-      state.agrees += action === analysis.greedy;
-    }
-    state.next = action;
-    draw(frame, analysis, action);
+    state.next = draw(frame, choose);
     readout();
     if (frame.step?.done) {
       setPlaying(false);
@@ -92,6 +81,17 @@ export function createLive({ game, analyse, draw, onChange }) {
       return;
     }
     if (state.playing) schedule();
+  }
+
+  // The action on a frame the model has analysed. The agent draws its ε-greedy action on every
+  // step, also while the player plays, so that its random stream stays the one `train eval` draws.
+  function choose(analysis) {
+    const agent = state.explorer.choose(analysis.q, epsilon());
+    if (!state.human) return agent;
+    const action = humanAction();
+    state.humanSteps++;
+    state.agrees += action === analysis.greedy;
+    return action;
   }
 
   function schedule() {
@@ -131,6 +131,7 @@ export function createLive({ game, analyse, draw, onChange }) {
     state.explorer?.free();
     state.explorer = new Explorer(BigInt(Math.max(0, Math.floor(Number($("live-seed").value) || 0))));
     document.body.dataset.mode = "live";
+    for (const control of document.querySelectorAll("[data-replay]")) control.disabled = true;
     $("live").textContent = "Back to the recording";
     $("live-controls").hidden = false;
     worker().postMessage({ type: "start", game: name, rom });
@@ -143,6 +144,7 @@ export function createLive({ game, analyse, draw, onChange }) {
     setPlaying(false);
     state.on = false;
     document.body.dataset.mode = "replay";
+    for (const control of document.querySelectorAll("[data-replay]")) control.disabled = false;
     $("live").textContent = "Play live";
     $("live-controls").hidden = true;
     onChange();
@@ -178,8 +180,9 @@ export function createLive({ game, analyse, draw, onChange }) {
       if (!state.on || e.target.tagName === "INPUT" || e.target.tagName === "SELECT") return;
       if (e.key === "t" || e.key === "T") takeOver();
       else if (e.key === " ") setPlaying(!state.playing);
-      else if (!(e.key in KEYS[state.game])) return;
-      else state.keys.add(e.key);
+      else if (e.key in KEYS[state.game]) state.keys.add(e.key);
+      // The recording's own shortcuts stay off while the live game has the keys.
+      else if (!e.key.startsWith("Arrow")) return;
       e.preventDefault();
       e.stopImmediatePropagation();
     },
@@ -195,7 +198,7 @@ export function createLive({ game, analyse, draw, onChange }) {
     stop,
     // Draws the shown frame again with the shown model, the action unchanged.
     redraw() {
-      if (state.frame) draw(state.frame, analyse(state.frame.observation), state.next);
+      if (state.frame) draw(state.frame, () => state.next);
     },
     // The game changed under live play: play the new one.
     restart: () => state.on && start(),

@@ -97,14 +97,17 @@ function show(step) {
   remember();
 }
 
-// A live frame: the emulator's screen and the observation the network saw, and the action taken.
-function showLive(frame, a, action) {
+// A live frame: the emulator's screen, the model on the observation, and the action `choose(analysis)` takes.
+function showLive(frame, choose) {
   const t0 = performance.now();
+  const a = analyse(frame.observation);
+  const action = choose(a);
   if (isOpen("screen")) drawLiveScreen(frame.screen);
   if (isOpen("q")) drawQ(a, { action }, shown.info.action_names, fineTune.updates, qSpread(shown.model, a.q.length));
   const step = frame.step;
   $("reward-line").textContent = step ? `reward ${step.reward}${step.done ? " · game over" : ""}` : "live: a new game";
   drawn(t0, `live ${step?.steps ?? 0}`);
+  return action;
 }
 
 // Draws the current frame again (the model or its measurement changed): the live game's, or the recording's.
@@ -290,7 +293,7 @@ async function main() {
     },
   });
   playback = createPlayback({ steps: () => shown.replay.steps, step: () => shown.step, go: show, onSpeed: remember });
-  live = createLive({ game: () => shown.game, analyse, draw: showLive, onChange: remember });
+  live = createLive({ game: () => shown.game, draw: showLive, onChange: remember });
   bindTimeline(() => shown.replay.steps, show);
   bindConvHover();
   bindSurfaces(() => ({ ...shown }));
