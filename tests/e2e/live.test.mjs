@@ -54,6 +54,7 @@ async function playLive(game, { takeOver } = {}) {
 test("the live Breakout agent plays train eval's game exactly (same ε and seed)", { timeout: GAME_TIMEOUT_MS }, async () => {
   const native = nativeEval("breakout", 1);
   const live = await playLive("breakout");
+  console.log(`breakout: the page scored ${live.score} in ${live.steps} steps; train eval ${native.returns[0]} in ${native.lengths[0]}`);
   assert.match(live.status, /Game over/);
   assert.ok(live.q.every(Number.isFinite) && live.q.length === 3, `Q-values shown: ${live.q}`);
   assert.deepEqual([live.score, live.steps], [native.returns[0], native.lengths[0]], "page's score and steps vs train eval's");
@@ -62,6 +63,7 @@ test("the live Breakout agent plays train eval's game exactly (same ε and seed)
 test("the live Pong agent wins, within the spread of ten native episodes", { timeout: GAME_TIMEOUT_MS }, async () => {
   const native = nativeEval("pong", 10);
   const live = await playLive("pong");
+  console.log(`pong: the page scored ${live.score} in ${live.steps} steps; train eval ${native.min} to ${native.max} (mean ${native.mean})`);
   assert.ok(live.score >= native.min && live.score <= native.max, `page ${live.score}, train eval ${native.min} to ${native.max}`);
   assert.ok(live.score > 0, `the agent wins: ${live.score}`);
 });
