@@ -1,11 +1,14 @@
 // The page's per-frame path, measured: the bundled Pong replay stepped frame by frame in headless
 // Chromium, one step per animation frame as playback does, timing the page's own `show` (raw
-// screen, preprocessing, the forward pass, every panel). Prints JSON lines like `train bench`.
+// screen, preprocessing, the forward pass, every panel); and live play at real time with every
+// panel open, as the share of one core its two threads compute (the emulator worker's steps and the
+// page's frames, as each times itself). Prints JSON lines like `train bench`.
 // Run with nothing else busy: `node tests/e2e/bench.mjs` (after scripts/build-web); with
 // `--profile` it also prints where the time goes (the functions with the most self time).
 import { launchChromium, openPlayground, serveWeb } from "./harness.mjs";
 
 const FRAMES = 300;
+const LIVE_SECONDS = 20;
 const PROFILE = process.argv.includes("--profile");
 
 // Self time per function from a CDP CPU profile, largest first.
@@ -64,6 +67,35 @@ try {
       const { profile } = await cdp.send("Profiler.stop");
       for (const entry of selfTimes(profile)) console.log(JSON.stringify({ name: "page_profile", game, ...entry }));
     }
+    await page.close();
+  }
+  for (const game of ["pong", "breakout"]) {
+    const page = await openPlayground(browser, server.base, `#game=${game}`);
+    await page.evaluate(() => {
+      for (const d of document.querySelectorAll("details.panel")) d.open = true;
+    });
+    await page.click("#live");
+    await page.waitForFunction(() => Number(document.body.dataset.liveSteps) > 30, null, { timeout: 60_000 });
+    const sample = () =>
+      page.evaluate(() => ({
+        wall: performance.now(),
+        steps: Number(document.body.dataset.liveSteps),
+        ...JSON.parse(document.body.dataset.liveBusyMs),
+      }));
+    const first = await sample();
+    await new Promise((resolve) => setTimeout(resolve, LIVE_SECONDS * 1000));
+    const last = await sample();
+    const wall = last.wall - first.wall;
+    console.log(
+      JSON.stringify({
+        name: "live_real_time",
+        game,
+        steps_per_s: +((1000 * (last.steps - first.steps)) / wall).toFixed(2),
+        worker_core_share: +((last.worker - first.worker) / wall).toFixed(3),
+        page_core_share: +((last.page - first.page) / wall).toFixed(3),
+        core_share: +((last.worker - first.worker + last.page - first.page) / wall).toFixed(3),
+      }),
+    );
     await page.close();
   }
 } finally {

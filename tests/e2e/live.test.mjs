@@ -63,7 +63,9 @@ test("the live Breakout agent plays train eval's game exactly (same ε and seed)
 test("the live Pong agent wins, within the spread of ten native episodes", { timeout: GAME_TIMEOUT_MS }, async () => {
   const native = nativeEval("pong", 10);
   const live = await playLive("pong");
-  console.log(`pong: the page scored ${live.score} in ${live.steps} steps; train eval ${native.min} to ${native.max} (mean ${native.mean})`);
+  console.log(
+    `pong: the page scored ${live.score} in ${live.steps} steps; train eval ${native.min} to ${native.max} (mean ${native.mean})`,
+  );
   assert.ok(live.score >= native.min && live.score <= native.max, `page ${live.score}, train eval ${native.min} to ${native.max}`);
   assert.ok(live.score > 0, `the agent wins: ${live.score}`);
 });

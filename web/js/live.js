@@ -33,6 +33,7 @@ export function createLive({ game, draw, onChange }) {
     lastStep: 0,
     frame: null,
     speed: 1,
+    busyMs: { worker: 0, page: 0 },
   };
 
   function worker() {
@@ -73,7 +74,12 @@ export function createLive({ game, draw, onChange }) {
   function onFrame(frame) {
     state.waiting = false;
     state.frame = frame;
+    const t0 = performance.now();
     state.next = draw(frame, choose);
+    // Compute time on both threads, for tests/e2e/bench.mjs's share of a core.
+    state.busyMs.worker += frame.ms;
+    state.busyMs.page += performance.now() - t0;
+    document.body.dataset.liveBusyMs = JSON.stringify(state.busyMs);
     readout();
     if (frame.step?.done) {
       setPlaying(false);
