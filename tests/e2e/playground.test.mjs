@@ -328,7 +328,7 @@ test("under noise the page's qubits are the native density matrix's, and the set
   await page.click("#panel-noise > summary");
 });
 
-test("at 1440x900 and 1920x1080 the screen, the Q-values, the qubits and the circuit are on one screen", async () => {
+test("at 1440x900 and 1920x1080 the screen, the Q-values, the qubits and the circuit are on one screen, replaying and live", async () => {
   for (const viewport of [
     { width: 1440, height: 900 },
     { width: 1920, height: 1080 },
@@ -337,15 +337,22 @@ test("at 1440x900 and 1920x1080 the screen, the Q-values, the qubits and the cir
     view.on("pageerror", (err) => pageErrors.push(err.message));
     await view.goto(`${base}#step=300`);
     await view.waitForFunction(() => document.body.dataset.ready === "true", null, { timeout: 60_000 });
-    for (const id of ["panel-screen", "panel-q", "panel-qubits", "panel-circuit"]) {
-      const box = await view.locator(`#${id}`).boundingBox();
-      const inside = box.x >= 0 && box.y >= 0 && box.x + box.width <= viewport.width && box.y + box.height <= viewport.height;
-      assert.ok(inside, `#${id} at ${JSON.stringify(box)} is inside ${viewport.width}x${viewport.height}`);
-    }
-    // The whole circuit in its panel: no part of it scrolled out of view.
-    const { scroll, client } = await view.$eval("#diagram", (d) => ({ scroll: d.scrollWidth, client: d.clientWidth }));
-    assert.ok(scroll <= client, `the diagram is ${scroll} px wide in a panel of ${client}`);
+    const assertOneScreen = async (mode) => {
+      for (const id of ["panel-screen", "panel-q", "panel-qubits", "panel-circuit"]) {
+        const box = await view.locator(`#${id}`).boundingBox();
+        const inside = box.x >= 0 && box.y >= 0 && box.x + box.width <= viewport.width && box.y + box.height <= viewport.height;
+        assert.ok(inside, `${mode}: #${id} at ${JSON.stringify(box)} is inside ${viewport.width}x${viewport.height}`);
+      }
+      // The whole circuit in its panel: no part of it scrolled out of view.
+      const { scroll, client } = await view.$eval("#diagram", (d) => ({ scroll: d.scrollWidth, client: d.clientWidth }));
+      assert.ok(scroll <= client, `${mode}: the diagram is ${scroll} px wide in a panel of ${client}`);
+    };
+    await assertOneScreen("replay");
     await view.screenshot({ path: join(OUT, `dashboard-${viewport.width}x${viewport.height}.png`) });
+    await view.click("#live");
+    await view.waitForFunction(() => Number(document.body.dataset.liveSteps) > 60, null, { timeout: 60_000 });
+    await assertOneScreen("live");
+    await view.screenshot({ path: join(OUT, `live-${viewport.width}x${viewport.height}.png`) });
     await view.close();
   }
 });
