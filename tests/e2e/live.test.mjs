@@ -6,6 +6,7 @@
 
 import assert from "node:assert/strict";
 import { execFileSync } from "node:child_process";
+import { readFileSync } from "node:fs";
 import { after, before, test } from "node:test";
 import { fileURLToPath } from "node:url";
 import { launchChromium, openPlayground, serveWeb } from "./harness.mjs";
@@ -86,6 +87,38 @@ test("taking over hands the paddle to the keys, and the readout compares the pla
   assert.match(await page.textContent("#live-takeover"), /Hand back/);
   await page.keyboard.press("t");
   assert.match(await page.textContent("#live-takeover"), /Take over/);
+  await page.close();
+});
+
+test("a ROM is taken by file and kept in the browser; a file that is no ROM ALE knows is refused and the page keeps working", async () => {
+  const page = await openPlayground(browser, server.base);
+  page.on("pageerror", (e) => pageErrors.push(`roms: ${e.message}`));
+  const pong = readFileSync(fileURLToPath(new URL("../../web/roms/pong.bin", import.meta.url)));
+  const wrong = Buffer.from(pong);
+  wrong[7] ^= 0xff;
+  await page.setInputFiles("#files", { name: "video-olympics.bin", mimeType: "application/octet-stream", buffer: wrong });
+  await page.waitForFunction(() => /is not used/.test(document.getElementById("status").textContent));
+  assert.match(
+    await page.textContent("#status"),
+    /video-olympics\.bin is not used: this ROM \(md5 [0-9a-f]{32}, 2048 bytes\) is not one ALE plays here/,
+  );
+  await page.setInputFiles("#files", { name: "pong.bin", mimeType: "application/octet-stream", buffer: pong });
+  await page.waitForFunction(() => /kept in this browser/.test(document.getElementById("status").textContent));
+  const kept = await page.evaluate(
+    () =>
+      new Promise((resolve, reject) => {
+        const open = indexedDB.open("qrl-playground", 1);
+        open.onerror = () => reject(open.error);
+        open.onsuccess = () => {
+          const get = open.result.transaction("roms").objectStore("roms").get("pong");
+          get.onsuccess = () => resolve(get.result?.length ?? 0);
+        };
+      }),
+  );
+  assert.equal(kept, 2048, "the Pong ROM is in IndexedDB");
+  // The page still replays after the refused file.
+  await page.click("#forward");
+  await page.waitForFunction(() => document.body.dataset.step === "1");
   await page.close();
 });
 
