@@ -61,7 +61,8 @@ test("Breakout live matches ALE on every screen, and the model's Q-values on eve
 });
 
 // 6502.ts draws Pong's ball one line later than ALE's Stella 3.4 when it is near the agent's paddle
-// (x 127-142) on 1.3% of screens; a screen never differs in more than those 4 pixels.
+// (x 127-142) on 1.3% of screens, a screen never by more than those 4 pixels: Pong writes ENABL
+// mid-line at x 136-145, which Stella 3.4 applies at once and 6502.ts a little later.
 test("Pong live matches ALE on 98% of screens, the rest by a ball's 4 pixels, and the agent's choice on 99% of steps", () => {
   const { screens, qErrors, sameGreedy, score, recordedReturn } = replayLive("pong");
   const closeQ = qErrors.filter((e) => e < 1e-4).length;

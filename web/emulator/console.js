@@ -56,9 +56,9 @@ export class AtariConsole {
     let hmoveBeforePicture = false;
     let blankFirstLine = false;
     video.newFrame.addHandler((finished) => {
-      // Blanked pixels are 0xff000000: black, palette index 0, in the low byte too.
-      const pixels = finished.getBuffer();
-      for (let i = 0; i < WIDTH * HEIGHT; i++) this.screen[i] = pixels[i] & 0xff;
+      // Setting bytes from 32-bit pixels keeps each one's low byte, its palette index; blanked
+      // pixels are 0xff000000, black, index 0.
+      this.screen.set(finished.getBuffer().subarray(0, WIDTH * HEIGHT));
       if (blankFirstLine) this.screen.fill(0, 0, 8);
       blankFirstLine = false;
     });
