@@ -225,7 +225,7 @@ fn layer_from_toml(text: &str, what: &str) -> Result<Table> {
 }
 
 /// Overrides `base` with every key of `layer`, descending into tables.
-fn merge(base: &mut Table, layer: Table) {
+pub fn merge(base: &mut Table, layer: Table) {
     for (key, value) in layer {
         match (base.get_mut(&key), value) {
             (Some(Value::Table(inner)), Value::Table(over)) => merge(inner, over),

@@ -20,4 +20,5 @@ pub mod plot_latent;
 pub mod record;
 pub mod run;
 pub mod state;
+pub mod sweep;
 pub mod tensorboard;

@@ -4,7 +4,7 @@
 //!
 //! Every failure ends with one line on stderr that names the problem, and exit code 2.
 
-use qrl_train::{bench, circuit_cmd, config, eval, flags, interrupt, persist, plot, record, run};
+use qrl_train::{bench, circuit_cmd, config, eval, flags, interrupt, persist, plot, record, run, sweep};
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -45,6 +45,8 @@ enum Command {
     Circuit(circuit_cmd::CircuitArgs),
     /// Measure speed and print the figures as JSON lines
     Bench(bench::BenchArgs),
+    /// Many runs from one file (games x presets x seeds x config lists), run here N at a time
+    Sweep(sweep::SweepArgs),
 }
 
 /// Training a run. Precedence: the preset's values, then --config, then these flags.
@@ -155,6 +157,7 @@ fn run_command(command: Command) -> Result<()> {
         Command::Plot(args) => plot::run(args),
         Command::Circuit(args) => circuit_cmd::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Sweep(args) => sweep::run(args),
     }
 }
 

@@ -1,0 +1,337 @@
+//! `train sweep`: many runs from one file, each in its own folder with its resolved config, run
+//! here as N processes at once (`--local N`), and their state read back (`train sweep status`).
+//! A run that has a checkpoint continues from it, so a sweep started again picks up where each run
+//! stopped.
+//!
+//! A sweep file (TOML):
+//!
+//! ```toml
+//! games = ["pong", "breakout"]
+//! presets = ["q-baseline", "c-baseline"]
+//! seeds = [1, 2, 3]
+//! [config]            # keys of a run's config.toml for every run; a list is one more axis
+//! total_steps = 1_000_000
+//! lr.post = [0.001, 0.01]
+//! [per_game.breakout]  # keys for one game's runs only (no lists), after [config]
+//! total_steps = 2_500_000
+//! ```
+//!
+//! Runs are the product of games, presets, seeds and every list in `[config]`; each is named
+//! `<game>-<preset>-seed<k>`, with `-<key>=<value>` for each list key.
+
+use crate::config::{self, TrainConfig};
+use crate::persist;
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use qrl_atari::Game;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use toml::{Table, Value};
+
+/// The file a sweep writes into its folder: its runs, in order.
+pub const MANIFEST: &str = "sweep.json";
+/// Each run's resolved config, written before it starts (the trainer writes config.toml itself).
+const RUN_CONFIG: &str = "sweep-run.toml";
+/// Each run's output when the sweep runs it here.
+const RUN_LOG: &str = "train.log";
+
+#[derive(Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct SweepArgs {
+    #[command(subcommand)]
+    command: Option<SweepCommand>,
+    /// The sweep file (TOML: games, presets, seeds, and [config] keys; lists expand as a product)
+    file: Option<PathBuf>,
+    /// The sweep's folder: one folder per run, and sweep.json listing them
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// List the runs and their environment steps, and stop
+    #[arg(long)]
+    dry_run: bool,
+    /// Run the runs here, N at a time, each with its share of the cores (QRL_THREADS)
+    #[arg(long, value_name = "N")]
+    local: Option<usize>,
+}
+
+#[derive(Subcommand)]
+enum SweepCommand {
+    /// Each run's state: pending, training, stopped at step S, done, or failed (with its error)
+    Status {
+        /// The sweep's folder (as given to --out)
+        dir: PathBuf,
+    },
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SweepFile {
+    games: Vec<Game>,
+    presets: Vec<String>,
+    seeds: Vec<u64>,
+    #[serde(default)]
+    config: Table,
+    #[serde(default)]
+    per_game: std::collections::BTreeMap<String, Table>,
+}
+
+/// One run of a sweep, as the manifest lists it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SweepRun {
+    pub name: String,
+    pub game: Game,
+    pub preset: String,
+    pub seed: u64,
+    pub total_steps: u64,
+}
+
+pub fn run(args: SweepArgs) -> Result<()> {
+    if let Some(SweepCommand::Status { dir }) = args.command {
+        return status(&dir);
+    }
+    let file = args.file.context("name a sweep file: train sweep FILE --out DIR (or train sweep status DIR)")?;
+    let out = args.out.context("--out DIR is required: the sweep's folder")?;
+    let text = std::fs::read_to_string(&file).with_context(|| format!("reading {}", file.display()))?;
+    let runs = plan(&text).with_context(|| format!("{}", file.display()))?;
+    if args.dry_run {
+        let steps: u64 = runs.iter().map(|(run, _)| run.total_steps).sum();
+        for (run, _) in &runs {
+            println!("{}/{}  ({} steps)", out.display(), run.name, run.total_steps);
+        }
+        println!("{} runs, {steps} environment steps in all", runs.len());
+        return Ok(());
+    }
+    write(&out, &runs)?;
+    let runs: Vec<SweepRun> = runs.into_iter().map(|(run, _)| run).collect();
+    match args.local {
+        Some(0) => bail!("--local must be at least 1"),
+        Some(n) => run_local(&out, &runs, n),
+        None => {
+            eprintln!("wrote {} runs to {}; run them with --local N", runs.len(), out.display());
+            Ok(())
+        }
+    }
+}
+
+/// The sweep's runs with their resolved configs, every config checked before anything is written.
+pub fn plan(text: &str) -> Result<Vec<(SweepRun, TrainConfig)>> {
+    let sweep: SweepFile = toml::from_str(text).map_err(|e| anyhow::anyhow!("{}", e.message().trim()))?;
+    for (what, empty) in [("games", sweep.games.is_empty()), ("presets", sweep.presets.is_empty()), ("seeds", sweep.seeds.is_empty())] {
+        if empty {
+            bail!("`{what}` is empty: a sweep needs at least one");
+        }
+    }
+    if let Some(name) = sweep.per_game.keys().find(|name| name.parse::<Game>().is_err()) {
+        bail!("[per_game.{name}]: {name:?} is not a game (use pong or breakout)");
+    }
+    let mut axes = Vec::new();
+    list_axes(&sweep.config, "", &mut axes);
+    let mut runs = Vec::new();
+    for &game in &sweep.games {
+        for preset in &sweep.presets {
+            for &seed in &sweep.seeds {
+                for choice in product(&axes) {
+                    let mut overrides = sweep.config.clone();
+                    let mut name = format!("{game}-{preset}-seed{seed}");
+                    for ((key, _), value) in axes.iter().zip(&choice) {
+                        set(&mut overrides, key, value.clone());
+                        name.push_str(&format!("-{key}={}", value_name(value)));
+                    }
+                    if let Some(keys) = sweep.per_game.get(game.name()) {
+                        config::merge(&mut overrides, keys.clone());
+                    }
+                    overrides.insert("seed".into(), Value::Integer(i64::try_from(seed).context("a seed past i64")?));
+                    let config = config::resolve(game, preset, None, &overrides).with_context(|| format!("run {name}"))?;
+                    let run = SweepRun { name, game, preset: preset.clone(), seed, total_steps: config.total_steps };
+                    runs.push((run, config));
+                }
+            }
+        }
+    }
+    Ok(runs)
+}
+
+/// Every list in `table` (nested tables walked), as (dotted key, values).
+fn list_axes(table: &Table, prefix: &str, axes: &mut Vec<(String, Vec<Value>)>) {
+    for (key, value) in table {
+        match value {
+            Value::Array(values) => axes.push((format!("{prefix}{key}"), values.clone())),
+            Value::Table(inner) => list_axes(inner, &format!("{prefix}{key}."), axes),
+            _ => {}
+        }
+    }
+}
+
+/// Every combination of one value per axis (one empty combination without axes).
+fn product(axes: &[(String, Vec<Value>)]) -> Vec<Vec<Value>> {
+    axes.iter().fold(vec![Vec::new()], |combos, (_, values)| {
+        combos.iter().flat_map(|combo| values.iter().map(move |v| [combo.clone(), vec![v.clone()]].concat())).collect()
+    })
+}
+
+fn set(table: &mut Table, dotted: &str, value: Value) {
+    match dotted.split_once('.') {
+        Some((head, rest)) => {
+            if let Some(Value::Table(inner)) = table.get_mut(head) {
+                set(inner, rest, value);
+            }
+        }
+        None => {
+            table.insert(dotted.into(), value);
+        }
+    }
+}
+
+fn value_name(value: &Value) -> String {
+    match value {
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// Each run's folder with its resolved config, and the manifest; a folder that already holds a run
+/// of another config is refused, so that a sweep file changed by mistake cannot mix runs.
+fn write(out: &Path, runs: &[(SweepRun, TrainConfig)]) -> Result<()> {
+    for (run, config) in runs {
+        if let Ok(existing) = std::fs::read_to_string(out.join(&run.name).join(RUN_CONFIG)) {
+            if existing != config.to_toml() {
+                bail!("{} holds run {} with another config: choose another --out, or remove it", out.display(), run.name);
+            }
+        }
+    }
+    for (run, config) in runs {
+        let dir = out.join(&run.name);
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        persist::write_atomic(&dir.join(RUN_CONFIG), config.to_toml().as_bytes())?;
+    }
+    let manifest: Vec<&SweepRun> = runs.iter().map(|(run, _)| run).collect();
+    persist::write_atomic(&out.join(MANIFEST), serde_json::to_string_pretty(&manifest)?.as_bytes())
+}
+
+pub fn read_manifest(dir: &Path) -> Result<Vec<SweepRun>> {
+    let path = dir.join(MANIFEST);
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {} (is {} a sweep's folder?)", path.display(), dir.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}", path.display()))
+}
+
+/// The trainer's command line for one run: resume it when it has started, else start it.
+fn task(exe: &Path, dir: &Path, run: &SweepRun) -> Command {
+    let mut command = Command::new(exe);
+    if dir.join("config.toml").exists() {
+        command.arg("--resume").arg(dir);
+    } else {
+        command.args(["--game", run.game.name(), "--preset", &run.preset, "--config"]).arg(dir.join(RUN_CONFIG)).arg("--out").arg(dir);
+    }
+    command.arg("--quiet");
+    command
+}
+
+/// Runs every unfinished run here, `parallel` at a time, the cores split between them.
+fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<()> {
+    let exe = std::env::current_exe().context("finding the train binary")?;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = (cores / parallel).max(1);
+    let todo: Vec<&SweepRun> = runs.iter().filter(|run| state(&out.join(&run.name)).map_or(true, |s| s != RunState::Done)).collect();
+    let bar = ProgressBar::new(runs.len() as u64);
+    bar.set_style(ProgressStyle::with_template("runs {pos}/{len} done  {msg}").expect("a valid template"));
+    bar.set_position((runs.len() - todo.len()) as u64);
+    let mut queue = todo.into_iter();
+    let mut running: Vec<(String, std::process::Child)> = Vec::new();
+    let mut failed = Vec::new();
+    loop {
+        while running.len() < parallel {
+            let Some(run) = queue.next() else { break };
+            let dir = out.join(&run.name);
+            let log = std::fs::File::create(dir.join(RUN_LOG)).with_context(|| format!("creating {}", dir.join(RUN_LOG).display()))?;
+            let child = task(&exe, &dir, run)
+                .env("QRL_THREADS", threads.to_string())
+                .stdout(log.try_clone()?)
+                .stderr(log)
+                .stdin(Stdio::null())
+                .spawn()
+                .with_context(|| format!("starting {}", run.name))?;
+            running.push((run.name.clone(), child));
+        }
+        if running.is_empty() {
+            break;
+        }
+        bar.set_message(running.iter().map(|(name, _)| name.as_str()).collect::<Vec<_>>().join(", "));
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        let mut still = Vec::new();
+        for (name, mut child) in running {
+            match child.try_wait()? {
+                Some(status) => {
+                    if !status.success() {
+                        failed.push(name);
+                    }
+                    bar.inc(1);
+                }
+                None => still.push((name, child)),
+            }
+        }
+        running = still;
+    }
+    bar.finish_and_clear();
+    if !failed.is_empty() {
+        bail!("{} of {} runs failed: {} (each folder's {RUN_LOG} says why)", failed.len(), runs.len(), failed.join(", "));
+    }
+    eprintln!("{} runs done in {}", runs.len(), out.display());
+    Ok(())
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum RunState {
+    Pending,
+    /// A trainer holds the run's folder now.
+    Training,
+    Stopped {
+        step: u64,
+    },
+    Done,
+    Failed(String),
+}
+
+/// What a run's folder says of it.
+pub fn state(dir: &Path) -> Result<RunState> {
+    if !dir.join("config.toml").exists() {
+        return Ok(RunState::Pending);
+    }
+    if dir.join(persist::LOCK_FILE).exists() && persist::lock_run_folder(dir).is_err() {
+        return Ok(RunState::Training);
+    }
+    let config = TrainConfig::read_run(dir)?;
+    let step = match persist::latest_checkpoint(dir)? {
+        Some(checkpoint) => checkpoint_step(&checkpoint),
+        None => 0,
+    };
+    if step >= config.total_steps {
+        return Ok(RunState::Done);
+    }
+    let last_error = std::fs::read_to_string(dir.join(RUN_LOG))
+        .ok()
+        .and_then(|log| log.lines().rev().find(|l| l.starts_with("error:")).map(String::from));
+    Ok(match last_error {
+        Some(error) => RunState::Failed(error),
+        None => RunState::Stopped { step },
+    })
+}
+
+fn checkpoint_step(checkpoint: &Path) -> u64 {
+    checkpoint.file_name().and_then(|n| n.to_str()).and_then(|n| n.strip_prefix("step-")).and_then(|n| n.parse().ok()).unwrap_or(0)
+}
+
+fn status(dir: &Path) -> Result<()> {
+    for run in read_manifest(dir)? {
+        let line = match state(&dir.join(&run.name))? {
+            RunState::Pending => "pending".to_string(),
+            RunState::Training => "training".to_string(),
+            RunState::Stopped { step } => format!("stopped at step {step} of {}", run.total_steps),
+            RunState::Done => "done".to_string(),
+            RunState::Failed(error) => format!("failed: {error}"),
+        };
+        println!("{:<40} {line}", run.name);
+    }
+    Ok(())
+}

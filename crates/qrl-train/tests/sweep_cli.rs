@@ -1,0 +1,114 @@
+//! `train sweep`: a sweep file expands to the product of its lists, every run's config is checked
+//! before anything is written, `--local` runs them all here, and `train sweep status` reads each
+//! run's state back from its folder.
+
+mod common;
+
+use common::{train, SMALL_RUN};
+use qrl_train::sweep::{plan, read_manifest, state, RunState};
+use std::fs;
+
+/// `common::SMALL_RUN` as a sweep's config keys (`--warmup-steps 300` is `warmup_steps = 300`),
+/// for 1,500 steps.
+fn small_run() -> String {
+    let flags: Vec<&str> = SMALL_RUN.iter().copied().filter(|&flag| flag != "--quiet").collect();
+    let keys: String =
+        flags.chunks(2).map(|pair| format!("{} = {}\n", pair[0].trim_start_matches("--").replace('-', "_"), pair[1])).collect();
+    format!("total_steps = 1500\n{keys}")
+}
+
+#[test]
+fn a_sweep_is_the_product_of_its_lists_and_each_run_has_its_config() {
+    let text = "games = [\"pong\", \"breakout\"]\npresets = [\"q-baseline\", \"c-baseline\"]\nseeds = [1, 2, 3]\n\
+                [config]\ntotal_steps = 5000\nlr.post = [0.001, 0.01]\n";
+    let runs = plan(text).unwrap();
+    assert_eq!(runs.len(), 2 * 2 * 3 * 2);
+    let (run, config) = &runs[1];
+    assert_eq!(run.name, "pong-q-baseline-seed1-lr.post=0.01");
+    assert_eq!((config.seed, config.preset.as_str(), config.total_steps, config.dqn.lr.post), (1, "q-baseline", 5000, 0.01));
+    let (last, config) = runs.last().unwrap();
+    assert_eq!(last.name, "breakout-c-baseline-seed3-lr.post=0.01");
+    assert_eq!((config.game.name(), config.seed), ("breakout", 3));
+    let names: std::collections::HashSet<&str> = runs.iter().map(|(r, _)| r.name.as_str()).collect();
+    assert_eq!(names.len(), runs.len(), "every run has its own folder");
+}
+
+#[test]
+fn the_papers_table_is_fourteen_settings_five_seeds_two_games_at_the_papers_budget() {
+    let runs = plan(include_str!("../../../sweeps/paper-table.toml")).unwrap();
+    assert_eq!(runs.len(), 14 * 5 * 2);
+    let presets: std::collections::BTreeSet<&str> = runs.iter().map(|(r, _)| r.preset.as_str()).collect();
+    let known: std::collections::BTreeSet<&str> =
+        qrl_train::config::PRESETS.iter().map(|(name, _)| *name).filter(|&n| n != "mnih").collect();
+    assert_eq!(presets, known, "every setting of the paper's table but the classical mnih network");
+    for (run, config) in &runs {
+        let budget = match config.game.name() {
+            "pong" => 4_000_000,
+            _ => 10_000_000,
+        };
+        assert_eq!(run.total_steps, budget, "{}", run.name);
+    }
+}
+
+#[test]
+fn a_bad_sweep_file_is_refused_naming_the_problem() {
+    let base = "games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1]\n";
+    for (text, expected) in [
+        (format!("{base}[config]\nbatch_sise = 8\n"), "unknown key `batch_sise`; did you mean `batch_size`?"),
+        (format!("{base}[config]\nbatch_size = [8, \"many\"]\n"), "batch_size"),
+        ("games = [\"pong\"]\npresets = [\"q-9\"]\nseeds = [1]\n".to_string(), "unknown preset \"q-9\""),
+        ("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = []\n".to_string(), "`seeds` is empty"),
+        ("games = [\"tetris\"]\npresets = [\"q-baseline\"]\nseeds = [1]\n".to_string(), "tetris"),
+        (format!("{base}sed = 3\n"), "unknown field `sed`"),
+        (format!("{base}[per_game.tetris]\ntotal_steps = 5\n"), "\"tetris\" is not a game"),
+    ] {
+        let error = format!("{:#}", plan(&text).unwrap_err());
+        assert!(error.contains(expected), "{text:?}: {error}");
+    }
+}
+
+#[test]
+fn local_runs_every_run_and_a_second_call_leaves_finished_runs_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("tiny.toml");
+    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\", \"c-baseline\"]\nseeds = [4]\n[config]\n{}", small_run()))
+        .unwrap();
+    let out = dir.path().join("out");
+    let (file, out_arg) = (file.to_str().unwrap(), out.to_str().unwrap());
+
+    let written = train(&["sweep", file, "--out", out_arg]);
+    assert!(written.status.success(), "{}", String::from_utf8_lossy(&written.stderr));
+    let runs = read_manifest(&out).unwrap();
+    assert_eq!(runs.iter().map(|r| r.name.as_str()).collect::<Vec<_>>(), ["pong-q-baseline-seed4", "pong-c-baseline-seed4"]);
+    assert!(runs.iter().all(|r| state(&out.join(&r.name)).unwrap() == RunState::Pending));
+
+    let ran = train(&["sweep", file, "--out", out_arg, "--local", "2"]);
+    assert!(ran.status.success(), "{}", String::from_utf8_lossy(&ran.stderr));
+    for run in &runs {
+        let folder = out.join(&run.name);
+        assert_eq!(state(&folder).unwrap(), RunState::Done, "{}", run.name);
+        let config = qrl_train::config::TrainConfig::read_run(&folder).unwrap();
+        assert_eq!((config.preset.as_str(), config.seed, config.total_steps), (run.preset.as_str(), 4, 1500));
+    }
+    let status = train(&["sweep", "status", out_arg]);
+    let text = String::from_utf8_lossy(&status.stdout);
+    assert_eq!(text.lines().filter(|l| l.ends_with(" done")).count(), 2, "{text}");
+
+    let episodes = fs::read(out.join("pong-q-baseline-seed4/episodes.csv")).unwrap();
+    let again = train(&["sweep", file, "--out", out_arg, "--local", "2"]);
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    assert_eq!(fs::read(out.join("pong-q-baseline-seed4/episodes.csv")).unwrap(), episodes, "a finished run is not trained again");
+
+    // The same folder with another config is refused before anything changes.
+    fs::write(
+        dir.path().join("other.toml"),
+        format!(
+            "games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [4]\n[config]\n{}",
+            small_run().replace("batch_size = 8", "batch_size = 16")
+        ),
+    )
+    .unwrap();
+    let other = train(&["sweep", dir.path().join("other.toml").to_str().unwrap(), "--out", out_arg]);
+    let error = String::from_utf8_lossy(&other.stderr);
+    assert!(!other.status.success() && error.contains("holds run pong-q-baseline-seed4 with another config"), "{error}");
+}
