@@ -51,8 +51,29 @@ pub struct SweepArgs {
     #[arg(long)]
     dry_run: bool,
     /// Run the runs here, N at a time, each with its share of the cores (QRL_THREADS)
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", conflicts_with = "slurm")]
     local: Option<usize>,
+    /// Write OUT/sweep.sbatch, one Slurm job array of a task per run, and submit it with sbatch
+    #[arg(long)]
+    slurm: bool,
+    /// With --slurm: write the job script but do not submit it
+    #[arg(long, requires = "slurm")]
+    no_submit: bool,
+    /// With --slurm: cores per task (the trainer uses them all)
+    #[arg(long, default_value_t = 2, requires = "slurm")]
+    cpus_per_task: usize,
+    /// With --slurm: each task's time limit (a preempted or timed-out task is requeued and resumes)
+    #[arg(long, default_value = "24:00:00", requires = "slurm")]
+    time: String,
+    /// With --slurm: the partition to submit to
+    #[arg(long, requires = "slurm")]
+    partition: Option<String>,
+    /// With --slurm: the account to charge
+    #[arg(long, requires = "slurm")]
+    account: Option<String>,
+    /// With --slurm: another #SBATCH option for the script, such as --sbatch=--qos=long (repeatable)
+    #[arg(long = "sbatch", value_name = "OPTION", requires = "slurm")]
+    sbatch_options: Vec<String>,
 }
 
 #[derive(Subcommand)]
@@ -61,6 +82,13 @@ enum SweepCommand {
     Status {
         /// The sweep's folder (as given to --out)
         dir: PathBuf,
+    },
+    /// Train run INDEX of the sweep in DIR (what each Slurm task runs): resume it if it has started
+    Task {
+        /// The sweep's folder (as given to --out)
+        dir: PathBuf,
+        /// The run's place in sweep.json, from 0 (Slurm's SLURM_ARRAY_TASK_ID)
+        index: usize,
     },
 }
 
@@ -87,11 +115,13 @@ pub struct SweepRun {
 }
 
 pub fn run(args: SweepArgs) -> Result<()> {
-    if let Some(SweepCommand::Status { dir }) = args.command {
-        return status(&dir);
+    match args.command {
+        Some(SweepCommand::Status { dir }) => return status(&dir),
+        Some(SweepCommand::Task { dir, index }) => return run_task(&dir, index),
+        None => {}
     }
-    let file = args.file.context("name a sweep file: train sweep FILE --out DIR (or train sweep status DIR)")?;
-    let out = args.out.context("--out DIR is required: the sweep's folder")?;
+    let file = args.file.clone().context("name a sweep file: train sweep FILE --out DIR (or train sweep status DIR)")?;
+    let out = args.out.clone().context("--out DIR is required: the sweep's folder")?;
     let text = std::fs::read_to_string(&file).with_context(|| format!("reading {}", file.display()))?;
     let runs = plan(&text).with_context(|| format!("{}", file.display()))?;
     if args.dry_run {
@@ -104,14 +134,93 @@ pub fn run(args: SweepArgs) -> Result<()> {
     }
     write(&out, &runs)?;
     let runs: Vec<SweepRun> = runs.into_iter().map(|(run, _)| run).collect();
+    if args.slurm {
+        return submit_slurm(&out, &runs, &args);
+    }
     match args.local {
         Some(0) => bail!("--local must be at least 1"),
         Some(n) => run_local(&out, &runs, n),
         None => {
-            eprintln!("wrote {} runs to {}; run them with --local N", runs.len(), out.display());
+            eprintln!("wrote {} runs to {}; run them with --local N or --slurm", runs.len(), out.display());
             Ok(())
         }
     }
+}
+
+/// The job array: one task per run, each running `train sweep task OUT INDEX`. Slurm's warning
+/// before a time limit or preemption (`--signal=B:TERM@120`) reaches the trainer, which stops with a
+/// checkpoint; `--requeue` starts the task again, and the task resumes the run.
+fn slurm_script(out: &Path, runs: usize, args: &SweepArgs) -> Result<String> {
+    let exe = std::env::current_exe().context("finding the train binary")?;
+    let out = std::path::absolute(out).with_context(|| format!("resolving {}", out.display()))?;
+    let mut lines = vec![
+        "#!/bin/bash".to_string(),
+        "#SBATCH --job-name=qrl-sweep".into(),
+        format!("#SBATCH --array=0-{}", runs - 1),
+        format!("#SBATCH --cpus-per-task={}", args.cpus_per_task),
+        format!("#SBATCH --time={}", args.time),
+        "#SBATCH --requeue".into(),
+        "#SBATCH --signal=B:TERM@120".into(),
+        format!("#SBATCH --output={}/slurm-%A_%a.out", out.display()),
+    ];
+    lines.extend(args.partition.iter().map(|p| format!("#SBATCH --partition={p}")));
+    lines.extend(args.account.iter().map(|a| format!("#SBATCH --account={a}")));
+    lines.extend(args.sbatch_options.iter().map(|o| format!("#SBATCH {o}")));
+    lines.push(format!("export QRL_THREADS=\"${{SLURM_CPUS_PER_TASK:-{}}}\"", args.cpus_per_task));
+    lines.push(format!("exec {} sweep task {} \"$SLURM_ARRAY_TASK_ID\"", shell_quote(&exe), shell_quote(&out)));
+    Ok(lines.join("\n") + "\n")
+}
+
+fn shell_quote(path: &Path) -> String {
+    format!("'{}'", path.display().to_string().replace('\'', "'\\''"))
+}
+
+fn submit_slurm(out: &Path, runs: &[SweepRun], args: &SweepArgs) -> Result<()> {
+    let script = out.join("sweep.sbatch");
+    persist::write_atomic(&script, slurm_script(out, runs.len(), args)?.as_bytes())?;
+    if args.no_submit {
+        eprintln!("wrote {} ({} tasks); submit it with: sbatch {0}", script.display(), runs.len());
+        return Ok(());
+    }
+    let output = Command::new("sbatch").arg("--parsable").arg(&script).output().context("running sbatch (is Slurm installed here?)")?;
+    if !output.status.success() {
+        bail!("sbatch refused {}: {}", script.display(), String::from_utf8_lossy(&output.stderr).trim());
+    }
+    let job = String::from_utf8_lossy(&output.stdout).trim().split(';').next().unwrap_or_default().to_string();
+    persist::write_atomic(&out.join("slurm-job"), job.as_bytes())?;
+    eprintln!("submitted job array {job}: {} tasks; follow it with: train sweep status {}", runs.len(), out.display());
+    Ok(())
+}
+
+/// One run of the sweep, in this process's place (so that signals reach the trainer itself), its
+/// output appended to the run's train.log.
+fn run_task(dir: &Path, index: usize) -> Result<()> {
+    let runs = read_manifest(dir)?;
+    let run =
+        runs.get(index).with_context(|| format!("the sweep in {} has {} runs; there is no run {index}", dir.display(), runs.len()))?;
+    let exe = std::env::current_exe().context("finding the train binary")?;
+    let folder = dir.join(&run.name);
+    let log = open_log(&folder)?;
+    let mut command = task(&exe, &folder, run);
+    command.stdout(log.try_clone()?).stderr(log).stdin(Stdio::null());
+    #[cfg(unix)]
+    {
+        use std::os::unix::process::CommandExt;
+        Err(command.exec()).with_context(|| format!("starting the trainer for {}", run.name))
+    }
+    #[cfg(not(unix))]
+    {
+        let status = command.status().with_context(|| format!("starting the trainer for {}", run.name))?;
+        if !status.success() {
+            bail!("{} failed: its {RUN_LOG} says why", run.name);
+        }
+        Ok(())
+    }
+}
+
+fn open_log(folder: &Path) -> Result<std::fs::File> {
+    let path = folder.join(RUN_LOG);
+    std::fs::File::options().create(true).append(true).open(&path).with_context(|| format!("opening {}", path.display()))
 }
 
 /// The sweep's runs with their resolved configs, every config checked before anything is written.
@@ -244,7 +353,7 @@ fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<()> {
         while running.len() < parallel {
             let Some(run) = queue.next() else { break };
             let dir = out.join(&run.name);
-            let log = std::fs::File::create(dir.join(RUN_LOG)).with_context(|| format!("creating {}", dir.join(RUN_LOG).display()))?;
+            let log = open_log(&dir)?;
             let child = task(&exe, &dir, run)
                 .env("QRL_THREADS", threads.to_string())
                 .stdout(log.try_clone()?)
