@@ -21,4 +21,5 @@ pub mod record;
 pub mod run;
 pub mod state;
 pub mod sweep;
+pub mod table;
 pub mod tensorboard;

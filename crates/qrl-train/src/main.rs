@@ -4,7 +4,7 @@
 //!
 //! Every failure ends with one line on stderr that names the problem, and exit code 2.
 
-use qrl_train::{bench, circuit_cmd, config, eval, flags, interrupt, persist, plot, record, run, sweep};
+use qrl_train::{bench, circuit_cmd, config, eval, flags, interrupt, persist, plot, record, run, sweep, table};
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -47,6 +47,8 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Many runs from one file (games x presets x seeds x config lists), run here N at a time
     Sweep(sweep::SweepArgs),
+    /// The paper's table from a sweep's runs: per game and preset, the final and best 10-episode means over seeds
+    Table(table::TableArgs),
 }
 
 /// Training a run. Precedence: the preset's values, then --config, then these flags.
@@ -158,6 +160,7 @@ fn run_command(command: Command) -> Result<()> {
         Command::Circuit(args) => circuit_cmd::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Sweep(args) => sweep::run(args),
+        Command::Table(args) => table::run(args),
     }
 }
 

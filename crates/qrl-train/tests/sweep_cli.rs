@@ -112,3 +112,41 @@ fn local_runs_every_run_and_a_second_call_leaves_finished_runs_alone() {
     let error = String::from_utf8_lossy(&other.stderr);
     assert!(!other.status.success() && error.contains("holds run pong-q-baseline-seed4 with another config"), "{error}");
 }
+
+/// A run folder with its config and an episodes.csv whose 10-episode means are `means` (one
+/// episode each, from the 10th on).
+fn fake_run(dir: &std::path::Path, game: &str, preset: &str, seed: u64, means: &[f64]) {
+    let game = game.parse().unwrap();
+    let mut config = qrl_train::config::resolve(game, preset, None, &toml::Table::new()).unwrap();
+    config.seed = seed;
+    let folder = dir.join(format!("{game}-{preset}-seed{seed}"));
+    fs::create_dir_all(&folder).unwrap();
+    fs::write(folder.join("config.toml"), config.to_toml()).unwrap();
+    let mut csv = String::from("episode,env_step,return,length,epsilon,mean_10,mean_100,wall_time\n");
+    for k in 0..9 {
+        csv.push_str(&format!("{},{},-21,100,1.0,-21.0,-21.0,1.0\n", k + 1, 100 * (k + 1)));
+    }
+    for (k, mean) in means.iter().enumerate() {
+        csv.push_str(&format!("{},{},0,100,0.01,{mean},0.0,1.0\n", k + 10, 100 * (k + 10)));
+    }
+    fs::write(folder.join("episodes.csv"), csv).unwrap();
+}
+
+#[test]
+fn the_table_gives_each_presets_mean_and_spread_over_seeds_by_hand() {
+    let dir = tempfile::tempdir().unwrap();
+    fake_run(dir.path(), "pong", "q-baseline", 1, &[-21.0, 19.0, 17.0]); // final 17, best 19: learned
+    fake_run(dir.path(), "pong", "q-baseline", 2, &[-21.0, 5.0, 9.0]); // final 9, best 9
+    fake_run(dir.path(), "pong", "c-baseline", 1, &[3.0]);
+    fake_run(dir.path(), "breakout", "q-baseline", 1, &[]); // fewer than 10 episodes: left out
+    let csv = dir.path().join("table.csv");
+    let out = train(&["table", dir.path().to_str().unwrap(), "--csv", csv.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("| pong | q-baseline | 2 | 13.0 ± 4.0 | 14.0 ± 5.0 | 1/2 | 1200 |"), "{text}");
+    assert!(text.contains("| pong | c-baseline | 1 | 3.0 ± 0.0 | 3.0 ± 0.0 | 0/1 | 1000 |"), "{text}");
+    assert!(text.contains("1 of 4 runs have fewer than 10 episodes"), "{text}");
+    let table = fs::read_to_string(&csv).unwrap();
+    assert!(table.starts_with("game,preset,seeds,final_mean,final_std,best_mean,best_std,learned,steps\n"), "{table}");
+    assert!(table.contains("pong,q-baseline,2,13.0,4.0,14.0,5.0,1/2,1200\n"), "{table}");
+}
