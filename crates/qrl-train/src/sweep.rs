@@ -50,6 +50,10 @@ pub struct SweepArgs {
     /// List the runs and their environment steps, and stop
     #[arg(long)]
     dry_run: bool,
+    /// With --dry-run: `train bench env`'s output on the machine that will train (a file of JSON
+    /// lines), for an estimate of the core-hours from its training loop's speed
+    #[arg(long, requires = "dry_run", value_name = "FILE")]
+    bench: Option<PathBuf>,
     /// Run the runs here, N at a time, each with its share of the cores (QRL_THREADS)
     #[arg(long, value_name = "N", conflicts_with = "slurm")]
     local: Option<usize>,
@@ -130,6 +134,18 @@ pub fn run(args: SweepArgs) -> Result<()> {
             println!("{}/{}  ({} steps)", out.display(), run.name, run.total_steps);
         }
         println!("{} runs, {steps} environment steps in all", runs.len());
+        match &args.bench {
+            Some(path) => {
+                let per_second = training_speed(path)?;
+                let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+                let core_hours = steps as f64 / per_second * cores as f64 / 3600.0;
+                println!(
+                    "about {core_hours:.0} core-hours at {per_second} steps/s on {cores} cores (q-baseline's training loop in {})",
+                    path.display()
+                );
+            }
+            None => println!("(add --bench FILE, the output of `train bench env`, for an estimate in core-hours)"),
+        }
         return Ok(());
     }
     write(&out, &runs)?;
@@ -221,6 +237,17 @@ fn run_task(dir: &Path, index: usize) -> Result<()> {
 fn open_log(folder: &Path) -> Result<std::fs::File> {
     let path = folder.join(RUN_LOG);
     std::fs::File::options().create(true).append(true).open(&path).with_context(|| format!("opening {}", path.display()))
+}
+
+/// The training loop's environment steps per second in `train bench env`'s output.
+fn training_speed(path: &Path) -> Result<f64> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    text.lines()
+        .filter_map(|line| serde_json::from_str::<serde_json::Value>(line).ok())
+        .find(|figure| figure["name"] == "train_loop")
+        .and_then(|figure| figure["steps_per_s"].as_f64())
+        .filter(|&speed| speed > 0.0)
+        .with_context(|| format!("{} has no train_loop line with steps_per_s: make it with `train bench env > FILE`", path.display()))
 }
 
 /// The sweep's runs with their resolved configs, every config checked before anything is written.

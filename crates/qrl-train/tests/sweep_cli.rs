@@ -150,3 +150,34 @@ fn the_table_gives_each_presets_mean_and_spread_over_seeds_by_hand() {
     assert!(table.starts_with("game,preset,seeds,final_mean,final_std,best_mean,best_std,learned,steps\n"), "{table}");
     assert!(table.contains("pong,q-baseline,2,13.0,4.0,14.0,5.0,1/2,1200\n"), "{table}");
 }
+
+#[test]
+fn a_dry_run_estimates_core_hours_from_train_bench_env() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("sweep.toml");
+    fs::write(&file, "games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2]\n[config]\ntotal_steps = 3600\n").unwrap();
+    let bench = dir.path().join("bench.jsonl");
+    fs::write(&bench, "{\"game\":\"pong\",\"name\":\"env_step\",\"steps_per_s\":1000.0}\n{\"name\":\"train_loop\",\"steps_per_s\":2.0}\n")
+        .unwrap();
+    let args = |bench: &std::path::Path| {
+        let out = train(&[
+            "sweep",
+            file.to_str().unwrap(),
+            "--out",
+            dir.path().join("out").to_str().unwrap(),
+            "--dry-run",
+            "--bench",
+            bench.to_str().unwrap(),
+        ]);
+        (String::from_utf8_lossy(&out.stdout).to_string(), String::from_utf8_lossy(&out.stderr).to_string())
+    };
+    let cores = std::thread::available_parallelism().unwrap().get();
+    // 7,200 steps at 2 a second on every core: one hour per core.
+    let (stdout, _) = args(&bench);
+    assert!(stdout.contains("2 runs, 7200 environment steps in all"), "{stdout}");
+    assert!(stdout.contains(&format!("about {cores} core-hours at 2 steps/s on {cores} cores")), "{stdout}");
+    assert!(!dir.path().join("out").exists(), "a dry run writes nothing");
+    fs::write(&bench, "{\"name\":\"env_step\",\"steps_per_s\":1000.0}\n").unwrap();
+    let (_, stderr) = args(&bench);
+    assert!(stderr.contains("has no train_loop line"), "{stderr}");
+}
