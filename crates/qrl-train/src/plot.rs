@@ -15,7 +15,8 @@ use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 pub struct PlotArgs {
-    /// Run folders (each with config.toml and episodes.csv)
+    /// Run folders (each with config.toml and episodes.csv), or a sweep's folder: the runs of a
+    /// game and preset are drawn as their mean ± sd
     #[arg(required = true)]
     runs: Vec<PathBuf>,
     /// The PNG to write
@@ -161,7 +162,19 @@ pub fn run(args: PlotArgs) -> Result<()> {
     if args.latent {
         return crate::plot_latent::run(&args.runs, &args.reference, &args.out, args.title.as_deref());
     }
-    let curves: Vec<Curve> = args.runs.iter().map(|d| read_run(d)).collect::<Result<_>>()?;
+    let mut folders = Vec::new();
+    for path in &args.runs {
+        if path.join("config.toml").exists() {
+            folders.push(path.clone());
+        } else {
+            let runs = crate::table::run_folders(path).unwrap_or_default();
+            if runs.is_empty() {
+                bail!("{} is not a run folder: it has no config.toml (nor any run folder in it)", path.display());
+            }
+            folders.extend(runs.into_iter().filter(|run| run.join("episodes.csv").exists()));
+        }
+    }
+    let curves: Vec<Curve> = folders.iter().map(|d| read_run(d)).collect::<Result<_>>()?;
     if curves.iter().all(|c| c.episodes.is_empty()) {
         bail!("no run has finished an episode yet");
     }

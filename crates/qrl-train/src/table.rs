@@ -38,7 +38,7 @@ struct RunFigures {
 }
 
 /// The run folders of `dir`: those its sweep.json lists, else every subfolder holding a run.
-fn run_folders(dir: &Path) -> Result<Vec<PathBuf>> {
+pub fn run_folders(dir: &Path) -> Result<Vec<PathBuf>> {
     if dir.join(MANIFEST).exists() {
         return Ok(read_manifest(dir)?.into_iter().map(|run| dir.join(run.name)).collect());
     }

@@ -147,6 +147,9 @@ fn the_table_gives_each_presets_mean_and_spread_over_seeds_by_hand() {
     assert!(text.contains("| pong | c-baseline | 1 | 3.0 ± 0.0 | 3.0 ± 0.0 | 0/1 | 1000 |"), "{text}");
     assert!(text.contains("1 of 4 runs have fewer than 10 episodes"), "{text}");
     let table = fs::read_to_string(&csv).unwrap();
+    let png = dir.path().join("presets.png");
+    let plot = train(&["plot", dir.path().to_str().unwrap(), "--out", png.to_str().unwrap()]);
+    assert!(plot.status.success() && png.exists(), "{}", String::from_utf8_lossy(&plot.stderr));
     assert!(table.starts_with("game,preset,seeds,final_mean,final_std,best_mean,best_std,learned,steps\n"), "{table}");
     assert!(table.contains("pong,q-baseline,2,13.0,4.0,14.0,5.0,1/2,1200\n"), "{table}");
 }
