@@ -1,7 +1,8 @@
 //! `train sweep`: many runs from one file, each in its own folder with its resolved config, run
-//! here as N processes at once (`--local N`), and their state read back (`train sweep status`).
-//! A run that has a checkpoint continues from it, so a sweep started again picks up where each run
-//! stopped.
+//! here as N processes at once (`--local N`) or as one Slurm job array (`--slurm`; Slurm is the
+//! scheduler, never this), and their state read back (`train sweep status`). A run that has a
+//! checkpoint continues from it, so a sweep started again, or a requeued task, picks up where each
+//! run stopped.
 //!
 //! A sweep file (TOML):
 //!
