@@ -459,8 +459,27 @@ fn checkpoint_step(checkpoint: &Path) -> u64 {
     checkpoint.file_name().and_then(|n| n.to_str()).and_then(|n| n.strip_prefix("step-")).and_then(|n| n.parse().ok()).unwrap_or(0)
 }
 
+/// Slurm's word on each task of the sweep's job array (PENDING, RUNNING, ...), by task index, when
+/// the sweep was submitted and `squeue` answers; empty otherwise.
+fn slurm_states(dir: &Path) -> std::collections::HashMap<usize, String> {
+    let Ok(job) = std::fs::read_to_string(dir.join("slurm-job")) else { return Default::default() };
+    let Ok(output) = Command::new("squeue").args(["-h", "-r", "-j", job.trim(), "-o", "%K %T"]).output() else { return Default::default() };
+    String::from_utf8_lossy(&output.stdout)
+        .lines()
+        .filter_map(|line| line.split_once(' '))
+        .filter_map(|(index, state)| Some((index.parse().ok()?, state.to_string())))
+        .collect()
+}
+
 fn status(dir: &Path) -> Result<()> {
-    for run in read_manifest(dir)? {
+    let slurm = slurm_states(dir);
+    for (index, run) in read_manifest(dir)?.into_iter().enumerate() {
+        if let Some(queued) = slurm.get(&index) {
+            if queued != "RUNNING" {
+                println!("{:<40} {} in Slurm", run.name, queued.to_lowercase());
+                continue;
+            }
+        }
         let line = match state(&dir.join(&run.name))? {
             RunState::Pending => "pending".to_string(),
             RunState::Training => "training".to_string(),
