@@ -80,6 +80,9 @@ test("taking over hands the paddle to the keys, and the readout compares the pla
   await page.waitForFunction(
     () => /of \d+ steps/.test(document.getElementById("live-vs").textContent) && Number(document.body.dataset.liveSteps) > 40,
   );
+  // The held key is the action taken: Breakout's LEFT, the third of NOOP, RIGHT, LEFT.
+  const taken = await page.$$eval("#q-bars .tags", (tags) => tags.map((t) => t.textContent.includes("taken")));
+  assert.deepEqual(taken, [false, false, true], "LEFT is taken while ← is held");
   await page.keyboard.up("ArrowLeft");
   const readout = await page.textContent("#live-vs");
   const [, agrees, steps] = /on (\d+) of (\d+) steps/.exec(readout).map(Number);

@@ -44,15 +44,11 @@ export class AtariConsole {
     // Colour register values are even, 0-254; the palette is indexed by value / 2.
     tia._palette = Array.from({ length: 128 }, (_, i) => 2 * i);
     this.screen = new Uint8Array(WIDTH * HEIGHT);
-    this.buffers = [new Uint32Array(WIDTH * FRAME_LINES), new Uint32Array(WIDTH * FRAME_LINES)];
-    this.next = 0;
-    const surface = () => {
-      const buffer = this.buffers[this.next];
-      this.next ^= 1;
-      return { getWidth: () => WIDTH, getHeight: () => FRAME_LINES, getBuffer: () => buffer, getByteOrder: () => 0 };
-    };
+    // One surface does: each finished frame is copied out before the next one starts drawing.
+    const pixels = new Uint32Array(WIDTH * FRAME_LINES);
+    const surface = { getWidth: () => WIDTH, getHeight: () => FRAME_LINES, getBuffer: () => pixels, getByteOrder: () => 0 };
     const video = board.getVideoOutput();
-    video.setSurfaceFactory(surface);
+    video.setSurfaceFactory(() => surface);
     let hmoveBeforePicture = false;
     let blankFirstLine = false;
     video.newFrame.addHandler((finished) => {

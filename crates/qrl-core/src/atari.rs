@@ -157,10 +157,6 @@ impl<E: Emulator> Environment<E> {
         &self.emulator
     }
 
-    pub fn emulator_mut(&mut self) -> &mut E {
-        &mut self.emulator
-    }
-
     fn read_screen(&mut self) {
         let state = &mut self.state;
         std::mem::swap(&mut state.previous_screen, &mut state.screen);

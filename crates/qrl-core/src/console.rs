@@ -154,15 +154,6 @@ impl<C: Console> AleConsole<C> {
         &self.console
     }
 
-    pub fn rules(&self) -> &Rules {
-        &self.rules
-    }
-
-    /// Player A's paddle resistance.
-    pub fn paddle(&self) -> i32 {
-        self.paddles[0]
-    }
-
     fn input(&self, action: Action) -> ConsoleInput {
         let player = self.rules.player_paddle();
         let mut input = ConsoleInput { reset: false, select: false, resistance: [0; 2], fire: [false; 2] };

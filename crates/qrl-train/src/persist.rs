@@ -145,6 +145,11 @@ fn step_checkpoints(run: &Path) -> Vec<(u64, String)> {
     found
 }
 
+/// The step of the run's newest checkpoint, or None before its first.
+pub fn newest_checkpoint_step(run: &Path) -> Option<u64> {
+    step_checkpoints(run).last().map(|&(step, _)| step)
+}
+
 /// The command that resumes `run` from its checkpoint `name`.
 fn resume_command(run: &Path, name: &str) -> String {
     format!("train --resume {} --checkpoint {name}", run.display())

@@ -439,10 +439,7 @@ pub fn state(dir: &Path) -> Result<RunState> {
         return Ok(RunState::Training);
     }
     let config = TrainConfig::read_run(dir)?;
-    let step = match persist::latest_checkpoint(dir)? {
-        Some(checkpoint) => checkpoint_step(&checkpoint),
-        None => 0,
-    };
+    let step = persist::newest_checkpoint_step(dir).unwrap_or(0);
     if step >= config.total_steps {
         return Ok(RunState::Done);
     }
@@ -453,10 +450,6 @@ pub fn state(dir: &Path) -> Result<RunState> {
         Some(error) => RunState::Failed(error),
         None => RunState::Stopped { step },
     })
-}
-
-fn checkpoint_step(checkpoint: &Path) -> u64 {
-    checkpoint.file_name().and_then(|n| n.to_str()).and_then(|n| n.strip_prefix("step-")).and_then(|n| n.parse().ok()).unwrap_or(0)
 }
 
 /// Slurm's word on each task of the sweep's job array (PENDING, RUNNING, ...), by task index, when
