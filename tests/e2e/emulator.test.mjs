@@ -60,19 +60,18 @@ test("Breakout live matches ALE on every screen, and the model's Q-values on eve
   assert.equal(score, recordedReturn);
 });
 
-// 6502.ts draws Pong's ball one line later than ALE's Stella 3.4 when it is near the agent's paddle
-// (x 127-142) on 1.3% of screens, a screen never by more than those 4 pixels: Pong writes ENABL
-// mid-line at x 136-145, which Stella 3.4 applies at once and 6502.ts a little later.
-test("Pong live matches ALE on 98% of screens, the rest by a ball's 4 pixels, and the agent's choice on 99% of steps", () => {
+// Pong writes the ball's enable bit mid-line, where Stella 3.4 shows it 7 pixels earlier than 6502.ts
+// (console.js repaints them); a few screens still differ by a ball's pixels.
+test("Pong live matches ALE on 99.9% of screens, the rest by a ball's 4 pixels, and the model's Q-values on 99% of steps", () => {
   const { screens, qErrors, sameGreedy, score, recordedReturn } = replayLive("pong");
   const closeQ = qErrors.filter((e) => e < 1e-4).length;
   console.log(
     `pong: ${screens.exact} of ${screens.total} screens exact, worst ${screens.worst} pixels; Q within 1e-4 on ${closeQ} of ${qErrors.length} steps, the same greedy action on ${sameGreedy}`,
   );
   assert.equal(screens.kept, screens.total, "as many screens as ALE gave");
-  assert.ok(share(screens.exact, screens.total) >= 0.98, `${screens.exact} of ${screens.total} screens exact`);
+  assert.ok(share(screens.exact, screens.total) >= 0.999, `${screens.exact} of ${screens.total} screens exact`);
   assert.ok(screens.worst <= 4, `a screen differs in ${screens.worst} pixels`);
-  assert.ok(share(closeQ, qErrors.length) >= 0.94, `Q within 1e-4 on ${closeQ} of ${qErrors.length} steps`);
+  assert.ok(share(closeQ, qErrors.length) >= 0.99, `Q within 1e-4 on ${closeQ} of ${qErrors.length} steps`);
   assert.ok(share(sameGreedy, qErrors.length) >= 0.99, `the same greedy action on ${sameGreedy} of ${qErrors.length} steps`);
   assert.equal(score, recordedReturn);
 });

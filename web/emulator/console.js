@@ -4,10 +4,11 @@
 // 6502.ts by esbuild into web/pkg/atari-console.js (scripts/build-web), which the live worker and the
 // Node parity test load.
 //
-// 6502.ts 1.1.4 is used below its public API in four places, each pinned by the parity test:
+// 6502.ts 1.1.4 is used below its public API in five places, each pinned by the parity test:
 // its TIA's palette (replaced so that pixels are palette indices), its frame manager's VSYNC (to end
 // a frame where Stella's `update()` ends one), its HMOVE blank (Stella 3.4 keeps one strobed outside
-// the picture until the picture's first line, and blanks its x 0-7) and its RIOT's RAM array.
+// the picture until the picture's first line, and blanks its x 0-7), its ball (see `ENABL_LEAD`)
+// and its RIOT's RAM array.
 import Board from "6502.ts/lib/machine/stella/Board";
 import Config from "6502.ts/lib/machine/stella/Config";
 import Cartridge2k from "6502.ts/lib/machine/stella/cartridge/Cartridge2k";
@@ -20,6 +21,14 @@ const FRAME_START = 33;
 // A frame is at most this many CPU ticks apart from the next VSYNC; past it the cartridge has
 // stopped producing frames.
 const MAX_TICKS_PER_FRAME = 228 * 400;
+// Stella 3.4 shows a change of the ball's enable bit this many pixels before 6502.ts does: Pong
+// writes ENABL mid-line (by PHP, at x 130-145), and ALE's ball starts or ends at the pixel where the
+// PHP's first cycle is; 6502.ts applies the write a colour clock after its third. Measured: 0 gives
+// 98.8% of Pong's screens exact, 7 gives 99.96%, 6 and 8 fewer; Breakout is exact at each.
+const ENABL_LEAD = 7;
+// 6502.ts's faster CPU, which makes each instruction's bus accesses in one go on its cycles; Pong and
+// Breakout play the same on it as on the cycle-by-cycle one.
+const BATCHED_ACCESS_CPU = 1;
 
 // Stella 3.4 (ALE's) sets a paddle's INPT bit floor(1.6 r · 0.01 µF · 1.19 MHz) CPU cycles after
 // the dump transistor lets go, r the resistance in ohms. 6502.ts charges an RC circuit and crosses
@@ -32,12 +41,57 @@ function paddlePosition(resistance) {
   return ((seconds / ((380 * 228) / (3 * CPU_HZ))) * (1e6 + 1800) - 1800) / 1e6;
 }
 
+// Repaints the `lead` pixels before the beam when the ball's enable bit changes, as if the change
+// had come then: each pixel the ball's counter covered keeps its colour with and without the ball.
+function showEnablEarlier(tia, lead) {
+  const ball = tia._ball;
+  const frames = tia._frameManager;
+  const covered = new Uint8Array(WIDTH);
+  const withBall = new Uint32Array(WIDTH);
+  const withoutBall = new Uint32Array(WIDTH);
+  const tick = ball.tick.bind(ball);
+  // The ball ticks last of the sprites, just before the TIA draws the pixel; ticks on an HMOVE's
+  // movement clocks (false) draw nothing.
+  ball.tick = (receivingHclock) => {
+    const covers = ball._rendering && ball._renderCounter >= 0;
+    tick(receivingHclock);
+    if (!receivingHclock) return;
+    const x = tia._hctr - 68 + tia._xDelta;
+    if (x < 0 || x >= WIDTH) return;
+    covered[x] = covers && frames.isRendering() && !frames.vblank;
+    if (!covered[x]) return;
+    const y = frames.getCurrentLine();
+    const collision = ball.collision;
+    ball.collision = 0;
+    tia._renderPixel(x, y);
+    withBall[x] = frames.surfaceBuffer[y * WIDTH + x];
+    ball.collision = ball._collisionMask;
+    tia._renderPixel(x, y);
+    withoutBall[x] = frames.surfaceBuffer[y * WIDTH + x];
+    ball.collision = collision;
+  };
+  const updateEnabled = ball._updateEnabled.bind(ball);
+  ball._updateEnabled = () => {
+    const was = ball._enabled;
+    updateEnabled();
+    // hstate 1: the beam is in the visible part of a line, so the pixels before it are this line's.
+    if (ball._enabled === was || !frames.isRendering() || tia._hstate !== 1) return;
+    const y = frames.getCurrentLine();
+    const x = tia._hctr - 68 + tia._xDelta;
+    // Pixels under an HMOVE's blank were not drawn on this line.
+    const first = Math.max(x - lead, tia._extendedHblank ? 8 : 0);
+    for (let p = first; p < x; p++) {
+      if (covered[p]) frames.surfaceBuffer[y * WIDTH + p] = ball._enabled ? withBall[p] : withoutBall[p];
+    }
+  };
+}
+
 export class AtariConsole {
   // A console powered on with `rom` in: a 2 KB cartridge without bank switching, as Pong's and
   // Breakout's are (the page checks a ROM's md5 before it gets here).
   constructor(rom) {
     if (rom.length !== 2048) throw new Error(`a 2 KB cartridge was expected, got ${rom.length} bytes`);
-    const config = Config.create({ tvMode: 0, enableAudio: false, randomSeed: 0, emulatePaddles: true, frameStart: FRAME_START });
+    const config = Config.create({ tvMode: 0, enableAudio: false, randomSeed: 0, emulatePaddles: true, frameStart: FRAME_START, cpuType: BATCHED_ACCESS_CPU });
     const board = new Board(config, new Cartridge2k(rom));
     this.board = board;
     const tia = board._tia;
@@ -81,6 +135,7 @@ export class AtariConsole {
       }
       vsync = on;
     };
+    showEnablEarlier(tia, ENABL_LEAD);
     board.trap.addHandler(() => {});
     board.boot();
   }
