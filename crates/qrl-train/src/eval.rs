@@ -10,7 +10,7 @@ use qrl_core::noise::{Measurement, Noise};
 use qrl_core::observation::FrameStack;
 use qrl_core::observation::OBS_LEN;
 use qrl_core::rng::Rng;
-use serde_json::json;
+use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 
 #[derive(Args)]
@@ -31,7 +31,7 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// An episode longer than this many steps is cut (Gymnasium's 108,000 frames)
-    #[arg(long, default_value_t = 27_000)]
+    #[arg(long, default_value_t = DEFAULT_MAX_STEPS)]
     max_steps: u64,
     /// Probability that the emulator repeats the previous action on a frame instead of the
     /// agent's (0, the default, as the paper trains; 0.25 is Machado et al.'s protocol, under
@@ -75,6 +75,9 @@ impl MeasurementArgs {
         Measurement { noise: self.noise.unwrap_or_default(), shots: self.shots }
     }
 }
+
+/// Gymnasium's cut of an episode, 108,000 frames, in agent steps.
+const DEFAULT_MAX_STEPS: u64 = 27_000;
 
 /// Epsilon of the paper's policy at the end of training (docs/paper.md, "Learning").
 pub const POLICY_EPSILON: f64 = 0.01;
@@ -133,11 +136,36 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let bar = ProgressBar::new((args.episodes * players.len()) as u64);
     bar.set_style(ProgressStyle::with_template("episode {pos}/{len}  {msg}").expect("a valid template"));
     for (path, (mut net, info, game)) in players {
-        let returns = play(&mut net, game, &args, &bar, &path.display().to_string())?;
-        bar.suspend(|| report(&args, path, &info, game, &returns));
+        let episodes = play(&mut net, game, &args, &bar, &path.display().to_string())?;
+        let line = summary(&args, path, &info, game, &episodes);
+        bar.suspend(|| report(&args, &line));
     }
     bar.finish_and_clear();
     Ok(())
+}
+
+impl EvalArgs {
+    /// `train eval`'s defaults for `episodes` episodes of one checkpoint.
+    pub fn protocol(checkpoint: &Path, episodes: usize) -> EvalArgs {
+        EvalArgs {
+            checkpoint: vec![checkpoint.to_path_buf()],
+            episodes,
+            epsilon: POLICY_EPSILON,
+            seed: 0,
+            max_steps: DEFAULT_MAX_STEPS,
+            sticky_actions: 0.0,
+            measurement: MeasurementArgs { shots: None, noise: None },
+            json: true,
+        }
+    }
+}
+
+/// `train eval --json`'s line for `args`'s one checkpoint, its episodes counted on `bar`.
+pub fn evaluate(args: &EvalArgs, bar: &ProgressBar) -> Result<Value> {
+    let path = &args.checkpoint[0];
+    let (mut net, info, game) = open_player(path, args.epsilon, &args.measurement.measurement(), args.seed)?;
+    let episodes = play(&mut net, game, args, bar, &path.display().to_string())?;
+    Ok(summary(args, path, &info, game, &episodes))
 }
 
 /// The episodes of one evaluation: (return, steps, cut) each.
@@ -175,8 +203,26 @@ fn play(net: &mut QNetwork, game: Game, args: &EvalArgs, bar: &ProgressBar, name
     Ok(episodes)
 }
 
-/// One line: a JSON object with `--json`, else a sentence.
-fn report(args: &EvalArgs, path: &Path, info: &checkpoint::CheckpointInfo, game: Game, episodes: &Episodes) {
+/// Whether a `train eval --json` line was played as `args` would play it (episodes, epsilon, seed,
+/// step limit, sticky actions, noise and shots). A line without the last three keys was played
+/// without them: `train eval` wrote none then.
+pub fn played_as(line: &Value, args: &EvalArgs) -> bool {
+    let played = json!({
+        "episodes": line["returns"].as_array().map(Vec::len),
+        "epsilon": line["epsilon"], "seed": line["seed"], "max_steps": line["max_steps"],
+        "sticky_actions": line.get("sticky_actions").cloned().unwrap_or(json!(0.0)),
+        "noise": line.get("noise").cloned().unwrap_or_else(|| json!(Noise::default())),
+        "shots": line.get("shots").cloned().unwrap_or(Value::Null),
+    });
+    let asked = json!({
+        "episodes": args.episodes, "epsilon": args.epsilon, "seed": args.seed, "max_steps": args.max_steps,
+        "sticky_actions": args.sticky_actions, "noise": args.measurement.noise.unwrap_or_default(), "shots": args.measurement.shots,
+    });
+    played == asked
+}
+
+/// The evaluation as `train eval --json` prints it.
+fn summary(args: &EvalArgs, path: &Path, info: &checkpoint::CheckpointInfo, game: Game, episodes: &Episodes) -> Value {
     let returns: Vec<f64> = episodes.iter().map(|e| e.0).collect();
     let lengths: Vec<u64> = episodes.iter().map(|e| e.1).collect();
     let cuts = episodes.iter().filter(|e| e.2).count();
@@ -185,22 +231,33 @@ fn report(args: &EvalArgs, path: &Path, info: &checkpoint::CheckpointInfo, game:
     let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
     let min = returns.iter().copied().fold(f64::INFINITY, f64::min);
     let max = returns.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    json!({
+        "checkpoint": path.display().to_string(), "game": game.name(), "checkpoint_step": info.step,
+        "epsilon": args.epsilon, "seed": args.seed, "sticky_actions": args.sticky_actions, "returns": returns, "lengths": lengths,
+        "mean": mean, "std": std, "min": min, "max": max, "cut": cuts, "max_steps": args.max_steps,
+        "noise": args.measurement.noise.unwrap_or_default(), "shots": args.measurement.shots,
+    })
+}
+
+/// One line: the JSON object with `--json`, else a sentence.
+fn report(args: &EvalArgs, line: &Value) {
     if args.json {
-        let value = json!({
-            "checkpoint": path.display().to_string(), "game": game.name(), "checkpoint_step": info.step,
-            "epsilon": args.epsilon, "seed": args.seed, "sticky_actions": args.sticky_actions, "returns": returns, "lengths": lengths,
-            "mean": mean, "std": std, "min": min, "max": max, "cut": cuts, "max_steps": args.max_steps,
-            "noise": args.measurement.noise.unwrap_or_default(), "shots": args.measurement.shots,
-        });
-        println!("{value}");
-    } else {
-        let cut = if cuts > 0 { format!(" ({cuts} cut at {} steps)", args.max_steps) } else { String::new() };
-        let sticky = if args.sticky_actions > 0.0 { format!(", sticky actions {}", args.sticky_actions) } else { String::new() };
-        println!(
-            "{} episodes of {game} (checkpoint at step {}, epsilon {}{sticky}): mean {mean:.2}, std {std:.2}, min {min}, max {max}{cut}",
-            returns.len(),
-            info.step,
-            args.epsilon
-        );
+        println!("{line}");
+        return;
     }
+    let number = |key: &str| line[key].as_f64().unwrap_or(f64::NAN);
+    let cuts = line["cut"].as_u64().unwrap_or(0);
+    let cut = if cuts > 0 { format!(" ({cuts} cut at {} steps)", args.max_steps) } else { String::new() };
+    let sticky = if args.sticky_actions > 0.0 { format!(", sticky actions {}", args.sticky_actions) } else { String::new() };
+    println!(
+        "{} episodes of {} (checkpoint at step {}, epsilon {}{sticky}): mean {:.2}, std {:.2}, min {}, max {}{cut}",
+        args.episodes,
+        line["game"].as_str().unwrap_or("?"),
+        line["checkpoint_step"],
+        args.epsilon,
+        number("mean"),
+        number("std"),
+        number("min"),
+        number("max"),
+    );
 }

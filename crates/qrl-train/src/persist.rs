@@ -147,7 +147,12 @@ fn step_checkpoints(run: &Path) -> Vec<(u64, String)> {
 
 /// The step of the run's newest checkpoint, or None before its first.
 pub fn newest_checkpoint_step(run: &Path) -> Option<u64> {
-    step_checkpoints(run).last().map(|&(step, _)| step)
+    newest_checkpoint(run).map(|(step, _)| step)
+}
+
+/// The newest step checkpoint of `run`: its step and its folder.
+pub fn newest_checkpoint(run: &Path) -> Option<(u64, PathBuf)> {
+    step_checkpoints(run).pop().map(|(step, name)| (step, checkpoints_dir(run).join(name)))
 }
 
 /// The command that resumes `run` from its checkpoint `name`.

@@ -452,34 +452,65 @@ pub fn state(dir: &Path) -> Result<RunState> {
     })
 }
 
-/// Slurm's word on each task of the sweep's job array (PENDING, RUNNING, ...), by task index, when
-/// the sweep was submitted and `squeue` answers; empty otherwise.
-fn slurm_states(dir: &Path) -> std::collections::HashMap<usize, String> {
-    let Ok(job) = std::fs::read_to_string(dir.join("slurm-job")) else { return Default::default() };
-    let Ok(output) = Command::new("squeue").args(["-h", "-r", "-j", job.trim(), "-o", "%K %T"]).output() else { return Default::default() };
-    String::from_utf8_lossy(&output.stdout)
-        .lines()
-        .filter_map(|line| line.split_once(' '))
-        .filter_map(|(index, state)| Some((index.parse().ok()?, state.to_string())))
-        .collect()
+/// Slurm's word on one task of a submitted sweep.
+struct SlurmState {
+    /// PENDING, RUNNING, TIMEOUT, ... (without sacct's "by <uid>").
+    state: String,
+    /// In the queue (`squeue`'s word) rather than finished (`sacct`'s).
+    queued: bool,
+}
+
+/// Slurm's word on each task of the sweep's job array, by task index, when the sweep was submitted:
+/// `squeue`'s while a task is queued or running, else `sacct`'s last record of it (a requeued task
+/// has several) where the cluster keeps accounting. Empty where neither answers.
+fn slurm_states(dir: &Path) -> std::collections::HashMap<usize, SlurmState> {
+    let mut states = std::collections::HashMap::new();
+    let Ok(job) = std::fs::read_to_string(dir.join("slurm-job")) else { return states };
+    let job = job.trim();
+    let answer = |program: &str, args: &[&str]| {
+        Command::new(program)
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).into_owned())
+    };
+    let finished = answer("sacct", &["-n", "-P", "-X", "-j", job, "-o", "JobID,State"]).unwrap_or_default();
+    let queued = answer("squeue", &["-h", "-r", "-j", job, "-o", "%i|%T"]).unwrap_or_default();
+    for (text, in_queue) in [(finished, false), (queued, true)] {
+        for (id, state) in text.lines().filter_map(|line| line.split_once('|')) {
+            let Some(index) = id.rsplit_once('_').and_then(|(_, index)| index.parse().ok()) else { continue };
+            let state = state.split_whitespace().next().unwrap_or_default().to_string();
+            states.insert(index, SlurmState { state, queued: in_queue });
+        }
+    }
+    states
 }
 
 fn status(dir: &Path) -> Result<()> {
     let slurm = slurm_states(dir);
     for (index, run) in read_manifest(dir)?.into_iter().enumerate() {
-        if let Some(queued) = slurm.get(&index) {
-            if queued != "RUNNING" {
-                println!("{:<40} {} in Slurm", run.name, queued.to_lowercase());
+        let task = slurm.get(&index);
+        if let Some(SlurmState { state, queued: true }) = task {
+            if state != "RUNNING" {
+                println!("{:<40} {} in Slurm", run.name, state.to_lowercase());
                 continue;
             }
         }
-        let line = match state(&dir.join(&run.name))? {
+        let folder = state(&dir.join(&run.name))?;
+        let mut line = match &folder {
             RunState::Pending => "pending".to_string(),
             RunState::Training => "training".to_string(),
             RunState::Stopped { step } => format!("stopped at step {step} of {}", run.total_steps),
             RunState::Done => "done".to_string(),
             RunState::Failed(error) => format!("failed: {error}"),
         };
+        // Why a task that left the queue left its run unfinished: a time limit, memory, a node.
+        if let Some(SlurmState { state, queued: false }) = task {
+            if folder != RunState::Done && state != "COMPLETED" {
+                line.push_str(&format!(" (Slurm: {})", state.to_lowercase()));
+            }
+        }
         println!("{:<40} {line}", run.name);
     }
     Ok(())

@@ -1,15 +1,20 @@
 //! `train table DIR`: the paper's table from a sweep's runs. Per game and preset, over the seeds:
 //! the final and the best mean return of 10 training episodes (mean ± std; the best is the highest
 //! `mean_10` the run logged, the final its last), and how many seeds reached the game's learned
-//! threshold. Markdown on stdout, and CSV with `--csv`.
+//! threshold; with `--eval N`, also `train eval` of each run's newest checkpoint over N episodes,
+//! kept in the run's eval.jsonl (and read back from there when it is already in it). Markdown on
+//! stdout, and CSV with `--csv`.
 
 use crate::config::TrainConfig;
 use crate::csv_file::{to_csv, CsvFile};
+use crate::eval::{self, EvalArgs};
 use crate::persist;
 use crate::sweep::{read_manifest, MANIFEST};
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
 use qrl_atari::Game;
+use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -26,6 +31,11 @@ pub struct TableArgs {
     /// The 10-episode mean at which Breakout counts as learned
     #[arg(long, default_value_t = 40.0)]
     learned_breakout: f64,
+    /// Also evaluate each run's newest checkpoint over this many episodes, as `train eval` does by
+    /// default (epsilon 0.01, seed 0), and report the mean return over seeds; each evaluation is
+    /// appended to the run's eval.jsonl, and one already there is not played again
+    #[arg(long, value_name = "EPISODES")]
+    eval: Option<usize>,
 }
 
 /// One run's figures.
@@ -35,6 +45,8 @@ struct RunFigures {
     final_mean: f64,
     best_mean: f64,
     steps: u64,
+    /// The mean return of `train eval` of the newest checkpoint, with `--eval`.
+    eval_mean: Option<f64>,
 }
 
 /// The run folders of `dir`: those its sweep.json lists, else every subfolder holding a run.
@@ -67,7 +79,48 @@ fn figures(dir: &Path) -> Result<Option<RunFigures>> {
     }
     let Some(&final_mean) = means.last() else { return Ok(None) };
     let best_mean = means.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    Ok(Some(RunFigures { game: config.game, preset: config.preset, final_mean, best_mean, steps: last_step as u64 }))
+    Ok(Some(RunFigures { game: config.game, preset: config.preset, final_mean, best_mean, steps: last_step as u64, eval_mean: None }))
+}
+
+/// The file where a run keeps its evaluations, one `train eval --json` line each.
+const EVALUATIONS: &str = "eval.jsonl";
+
+/// The mean return of `train eval` over `episodes` episodes of the newest checkpoint of `run`,
+/// from its eval.jsonl when an evaluation of that checkpoint under the default protocol is there,
+/// else played now and appended to it. None when the run has no checkpoint.
+fn newest_checkpoint_eval(run: &Path, episodes: usize, bar: &ProgressBar) -> Result<Option<f64>> {
+    let Some((step, checkpoint)) = persist::newest_checkpoint(run) else { return Ok(None) };
+    let args = EvalArgs::protocol(&checkpoint, episodes);
+    let file = run.join(EVALUATIONS);
+    let kept = match std::fs::read_to_string(&file) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", file.display())),
+    };
+    for (number, line) in kept.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let value: Value = serde_json::from_str(line)
+            .with_context(|| format!("{} line {}: not a `train eval --json` line", file.display(), number + 1))?;
+        if value["checkpoint_step"].as_u64() == Some(step) && eval::played_as(&value, &args) {
+            return Ok(value["mean"].as_f64());
+        }
+    }
+    bar.set_message(format!("{}", checkpoint.display()));
+    let line = eval::evaluate(&args, bar)?;
+    let mut text = kept;
+    if !text.is_empty() && !text.ends_with('\n') {
+        text.push('\n');
+    }
+    text.push_str(&format!("{line}\n"));
+    persist::write_atomic(&file, text.as_bytes())?;
+    Ok(line["mean"].as_f64())
+}
+
+fn episodes(n: usize) -> String {
+    if n == 1 {
+        "1 episode".to_string()
+    } else {
+        format!("{n} episodes")
+    }
 }
 
 fn mean_std(values: &[f64]) -> (f64, f64) {
@@ -83,13 +136,31 @@ pub fn run(args: TableArgs) -> Result<()> {
     }
     let mut groups: BTreeMap<(String, String), Vec<RunFigures>> = BTreeMap::new();
     let mut waiting = 0;
-    for folder in &folders {
-        match figures(folder).with_context(|| format!("run {}", folder.display()))? {
-            Some(f) => groups.entry((f.game.name().to_string(), f.preset.clone())).or_default().push(f),
-            None => waiting += 1,
+    let bar = match args.eval {
+        Some(episodes) => {
+            eval::at_least_one("--eval", episodes as u64)?;
+            let bar = ProgressBar::new((episodes * folders.len()) as u64);
+            bar.set_style(ProgressStyle::with_template("evaluating: episode {pos}/{len}  {msg}").expect("a valid template"));
+            bar
         }
+        None => ProgressBar::hidden(),
+    };
+    for folder in &folders {
+        let figures = figures(folder).with_context(|| format!("run {}", folder.display()))?;
+        let Some(mut f) = figures else {
+            waiting += 1;
+            continue;
+        };
+        if let Some(episodes) = args.eval {
+            f.eval_mean = newest_checkpoint_eval(folder, episodes, &bar).with_context(|| format!("evaluating run {}", folder.display()))?;
+        }
+        groups.entry((f.game.name().to_string(), f.preset.clone())).or_default().push(f);
     }
-    let header = ["game", "preset", "seeds", "final_mean", "final_std", "best_mean", "best_std", "learned", "steps"];
+    bar.finish_and_clear();
+    let mut header = vec!["game", "preset", "seeds", "final_mean", "final_std", "best_mean", "best_std", "learned", "steps"];
+    if args.eval.is_some() {
+        header.extend(["eval_mean", "eval_std", "evaluated"]);
+    }
     let mut rows = Vec::new();
     for ((game, preset), runs) in &groups {
         let (final_mean, final_std) = mean_std(&runs.iter().map(|r| r.final_mean).collect::<Vec<_>>());
@@ -97,7 +168,7 @@ pub fn run(args: TableArgs) -> Result<()> {
         let threshold = if game == "pong" { args.learned_pong } else { args.learned_breakout };
         let learned = runs.iter().filter(|r| r.best_mean >= threshold).count();
         let steps = runs.iter().map(|r| r.steps).min().unwrap_or(0);
-        rows.push(vec![
+        let mut row = vec![
             game.clone(),
             preset.clone(),
             runs.len().to_string(),
@@ -107,14 +178,35 @@ pub fn run(args: TableArgs) -> Result<()> {
             format!("{best_std:.1}"),
             format!("{learned}/{}", runs.len()),
             steps.to_string(),
-        ]);
+        ];
+        if args.eval.is_some() {
+            let evaluated: Vec<f64> = runs.iter().filter_map(|r| r.eval_mean).collect();
+            let (eval_mean, eval_std) = if evaluated.is_empty() { (f64::NAN, f64::NAN) } else { mean_std(&evaluated) };
+            row.extend([format!("{eval_mean:.1}"), format!("{eval_std:.1}"), format!("{}/{}", evaluated.len(), runs.len())]);
+        }
+        rows.push(row);
     }
-    println!("| game | preset | seeds | final 10-episode mean | best 10-episode mean | learned | steps (fewest) |");
-    println!("| --- | --- | --- | --- | --- | --- | --- |");
+    let eval_title = args.eval.map(|n| format!(" `train eval` of the newest checkpoint, {} (runs) |", episodes(n))).unwrap_or_default();
+    println!("| game | preset | seeds | final 10-episode mean | best 10-episode mean | learned | steps (fewest) |{eval_title}");
+    println!("| --- | --- | --- | --- | --- | --- | --- |{}", if args.eval.is_some() { " --- |" } else { "" });
     for row in &rows {
-        println!("| {} | {} | {} | {} ± {} | {} ± {} | {} | {} |", row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8]);
+        let mut line = format!(
+            "| {} | {} | {} | {} ± {} | {} ± {} | {} | {} |",
+            row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8]
+        );
+        if args.eval.is_some() {
+            line.push_str(&format!(" {} ± {} ({}) |", row[9], row[10], row[11]));
+        }
+        println!("{line}");
     }
     println!("\nlearned: the best 10-episode mean reached {} (Pong) or {} (Breakout)", args.learned_pong, args.learned_breakout);
+    if let Some(n) = args.eval {
+        println!(
+            "evaluated: `train eval` of each run's newest checkpoint, {} at epsilon {}, seed 0 (kept in each run's {EVALUATIONS})",
+            episodes(n),
+            eval::POLICY_EPSILON
+        );
+    }
     if waiting > 0 {
         println!("{waiting} of {} runs have fewer than 10 episodes and are not in the table", folders.len());
     }

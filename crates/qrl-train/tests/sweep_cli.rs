@@ -184,3 +184,70 @@ fn a_dry_run_estimates_core_hours_from_train_bench_env() {
     let (_, stderr) = args(&bench);
     assert!(stderr.contains("has no train_loop line"), "{stderr}");
 }
+
+/// Stand-ins for Slurm's commands on PATH, each printing `output` (sacct needs a cluster that keeps
+/// accounting, which the one-node Slurm of scripts/slurm-test does not).
+fn fake_slurm(bin: &std::path::Path, squeue: &str, sacct: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    fs::create_dir_all(bin).unwrap();
+    for (name, output) in [("squeue", squeue), ("sacct", sacct)] {
+        let path = bin.join(name);
+        fs::write(&path, format!("#!/bin/sh\nprintf '{output}'\n")).unwrap();
+        fs::set_permissions(&path, fs::Permissions::from_mode(0o755)).unwrap();
+    }
+}
+
+#[test]
+fn status_says_why_slurm_ended_a_task_that_left_its_run_unfinished() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("sweep.toml");
+    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2, 3]\n[config]\n{}", small_run())).unwrap();
+    let out = dir.path().join("out");
+    let written = train(&["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--slurm", "--no-submit"]);
+    assert!(written.status.success(), "{}", String::from_utf8_lossy(&written.stderr));
+    fs::write(out.join("slurm-job"), "77\n").unwrap();
+    // Task 0 hit its time limit after a requeue, task 1 finished, task 2 waits in the queue.
+    let bin = dir.path().join("bin");
+    fake_slurm(&bin, "77_2|PENDING\\n", "77_0|REQUEUED\\n77_0|TIMEOUT\\n77_1|COMPLETED\\n");
+    let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap());
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(["sweep", "status", out.to_str().unwrap()])
+        .env("PATH", path)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&status.stdout);
+    let line = |run: &str| text.lines().find(|l| l.starts_with(run)).unwrap_or_else(|| panic!("no {run} in {text}")).to_string();
+    assert!(line("pong-q-baseline-seed1").ends_with(" pending (Slurm: timeout)"), "{text}");
+    assert!(line("pong-q-baseline-seed2").ends_with(" pending"), "{text}");
+    assert!(line("pong-q-baseline-seed3").ends_with("pending in Slurm"), "{text}");
+}
+
+#[test]
+fn the_table_evaluates_each_runs_newest_checkpoint_once_as_train_eval_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("breakout-c-baseline-seed1");
+    let mut args = vec!["--game", "breakout", "--preset", "c-baseline", "--steps", "1800", "--out", run.to_str().unwrap()];
+    args.extend_from_slice(common::SMALL_RUN);
+    let trained = train(&args);
+    assert!(trained.status.success(), "{}", String::from_utf8_lossy(&trained.stderr));
+    let checkpoint = run.join("checkpoints/step-00001800");
+    let eval = train(&["eval", "--checkpoint", checkpoint.to_str().unwrap(), "--episodes", "2", "--json"]);
+    let expected: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
+
+    let table = || {
+        let out = train(&["table", dir.path().to_str().unwrap(), "--eval", "2"]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let text = table();
+    let mean = expected["mean"].as_f64().unwrap();
+    assert!(text.contains(&format!(" {mean:.1} ± 0.0 (1/1) |")), "train eval's mean {mean} in\n{text}");
+    let kept = fs::read_to_string(run.join("eval.jsonl")).unwrap();
+    let line: serde_json::Value = serde_json::from_str(kept.lines().next().unwrap()).unwrap();
+    assert_eq!((line["checkpoint_step"].as_u64(), &line["returns"]), (Some(1800), &expected["returns"]));
+
+    // Read back, not played again: a changed mean in the kept line is what the table shows.
+    fs::write(run.join("eval.jsonl"), kept.replace(&format!("\"mean\":{}", line["mean"]), "\"mean\":123.0")).unwrap();
+    assert!(table().contains(" 123.0 ± 0.0 (1/1) |"), "the kept evaluation is used");
+    assert_eq!(fs::read_to_string(run.join("eval.jsonl")).unwrap().lines().count(), 1);
+}
