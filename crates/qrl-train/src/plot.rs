@@ -15,10 +15,13 @@ use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 pub struct PlotArgs {
-    /// Run folders (each with config.toml and episodes.csv), or a sweep's folder: the runs of a
-    /// game and preset are drawn as their mean ± sd
+    /// Run folders (each with config.toml and episodes.csv), or a sweep's folder (its runs)
     #[arg(required = true)]
     runs: Vec<PathBuf>,
+    /// How runs are drawn: `preset`, the runs of a game and preset as the mean ± sd of their
+    /// rolling means; `run`, each run's own curve
+    #[arg(long, value_enum, default_value_t = By::Preset)]
+    by: By,
     /// The PNG to write
     #[arg(long, default_value = "returns.png")]
     out: PathBuf,
@@ -41,6 +44,12 @@ pub struct PlotArgs {
     /// --reference, published boxes (as results/paper/latent-hybrid.csv) in a panel of their own
     #[arg(long, conflicts_with_all = ["window", "reference_step_scale"])]
     latent: bool,
+}
+
+#[derive(Clone, Copy, PartialEq, clap::ValueEnum)]
+enum By {
+    Preset,
+    Run,
 }
 
 fn positive_scale(text: &str) -> Result<f64, String> {
@@ -174,7 +183,12 @@ pub fn run(args: PlotArgs) -> Result<()> {
             folders.extend(runs.into_iter().filter(|run| run.join("episodes.csv").exists()));
         }
     }
-    let curves: Vec<Curve> = folders.iter().map(|d| read_run(d)).collect::<Result<_>>()?;
+    let mut curves: Vec<Curve> = folders.iter().map(|d| read_run(d)).collect::<Result<_>>()?;
+    if args.by == By::Run {
+        for (curve, folder) in curves.iter_mut().zip(&folders) {
+            curve.setting = folder.file_name().map_or_else(|| folder.display().to_string(), |n| n.to_string_lossy().into_owned());
+        }
+    }
     if curves.iter().all(|c| c.episodes.is_empty()) {
         bail!("no run has finished an episode yet");
     }
@@ -276,7 +290,14 @@ pub fn run(args: PlotArgs) -> Result<()> {
         .position(SeriesLabelPosition::LowerRight)
         .draw()?;
     root.present().with_context(|| format!("writing {}", args.out.display()))?;
-    println!("wrote {}", args.out.display());
+    let drawn: Vec<String> = settings
+        .iter()
+        .map(|((_, _, setting), runs)| match runs.len() {
+            1 => format!("{setting} (1 run)"),
+            n => format!("{setting} ({n} runs)"),
+        })
+        .collect();
+    println!("wrote {}: {}", args.out.display(), drawn.join(", "));
     Ok(())
 }
 

@@ -148,8 +148,15 @@ fn the_table_gives_each_presets_mean_and_spread_over_seeds_by_hand() {
     assert!(text.contains("1 of 4 runs have fewer than 10 episodes"), "{text}");
     let table = fs::read_to_string(&csv).unwrap();
     let png = dir.path().join("presets.png");
-    let plot = train(&["plot", dir.path().to_str().unwrap(), "--out", png.to_str().unwrap()]);
-    assert!(plot.status.success() && png.exists(), "{}", String::from_utf8_lossy(&plot.stderr));
+    let plot = |by: &str| {
+        let out = train(&["plot", dir.path().to_str().unwrap(), "--out", png.to_str().unwrap(), "--by", by]);
+        assert!(out.status.success() && png.exists(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let by_preset = plot("preset");
+    assert!(by_preset.contains("pong q-baseline (2 runs)") && by_preset.contains("pong c-baseline (1 run)"), "{by_preset}");
+    let by_run = plot("run");
+    assert!(by_run.contains("pong-q-baseline-seed1 (1 run)") && by_run.contains("pong-q-baseline-seed2 (1 run)"), "{by_run}");
     assert!(table.starts_with("game,preset,seeds,final_mean,final_std,best_mean,best_std,learned,steps\n"), "{table}");
     assert!(table.contains("pong,q-baseline,2,13.0,4.0,14.0,5.0,1/2,1200\n"), "{table}");
 }
