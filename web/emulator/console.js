@@ -91,7 +91,14 @@ export class AtariConsole {
   // Breakout's are (the page checks a ROM's md5 before it gets here).
   constructor(rom) {
     if (rom.length !== 2048) throw new Error(`a 2 KB cartridge was expected, got ${rom.length} bytes`);
-    const config = Config.create({ tvMode: 0, enableAudio: false, randomSeed: 0, emulatePaddles: true, frameStart: FRAME_START, cpuType: BATCHED_ACCESS_CPU });
+    const config = Config.create({
+      tvMode: 0,
+      enableAudio: false,
+      randomSeed: 0,
+      emulatePaddles: true,
+      frameStart: FRAME_START,
+      cpuType: BATCHED_ACCESS_CPU,
+    });
     const board = new Board(config, new Cartridge2k(rom));
     this.board = board;
     const tia = board._tia;
