@@ -21,6 +21,7 @@
 //! `<game>-<preset>-seed<k>`, with `-<key>=<value>` for each list key.
 
 use crate::config::{self, TrainConfig};
+use crate::csv_file::CsvFile;
 use crate::persist;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
@@ -421,13 +422,25 @@ fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<()> {
 #[derive(Debug, Clone, PartialEq)]
 pub enum RunState {
     Pending,
-    /// A trainer holds the run's folder now.
-    Training,
+    /// A trainer holds the run's folder now; its train.csv's last row was at `step`, at `steps_per_s`.
+    Training {
+        step: u64,
+        steps_per_s: Option<f64>,
+    },
     Stopped {
         step: u64,
     },
     Done,
     Failed(String),
+}
+
+/// The environment step and speed of the last row of a run's train.csv, if it has one.
+fn last_logged(dir: &Path) -> Option<(u64, Option<f64>)> {
+    let table = CsvFile::read(&dir.join("train.csv")).ok()?;
+    let row = table.rows.last()?;
+    let step = table.number(row, table.column("env_step").ok()?).ok()??;
+    let speed = table.column("steps_per_s").ok().and_then(|c| table.number(row, c).ok().flatten());
+    Some((step as u64, speed))
 }
 
 /// What a run's folder says of it.
@@ -436,7 +449,8 @@ pub fn state(dir: &Path) -> Result<RunState> {
         return Ok(RunState::Pending);
     }
     if dir.join(persist::LOCK_FILE).exists() && persist::lock_run_folder(dir).is_err() {
-        return Ok(RunState::Training);
+        let (step, steps_per_s) = last_logged(dir).unwrap_or((0, None));
+        return Ok(RunState::Training { step, steps_per_s });
     }
     let config = TrainConfig::read_run(dir)?;
     let step = persist::newest_checkpoint_step(dir).unwrap_or(0);
@@ -500,7 +514,10 @@ fn status(dir: &Path) -> Result<()> {
         let folder = state(&dir.join(&run.name))?;
         let mut line = match &folder {
             RunState::Pending => "pending".to_string(),
-            RunState::Training => "training".to_string(),
+            RunState::Training { step, steps_per_s } => {
+                let speed = steps_per_s.map(|v| format!(", {v:.0} steps/s")).unwrap_or_default();
+                format!("training at step {step} of {}{speed}", run.total_steps)
+            }
             RunState::Stopped { step } => format!("stopped at step {step} of {}", run.total_steps),
             RunState::Done => "done".to_string(),
             RunState::Failed(error) => format!("failed: {error}"),

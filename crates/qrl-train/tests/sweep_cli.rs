@@ -258,3 +258,13 @@ fn the_table_evaluates_each_runs_newest_checkpoint_once_as_train_eval_does() {
     assert!(table().contains(" 123.0 ± 0.0 (1/1) |"), "the kept evaluation is used");
     assert_eq!(fs::read_to_string(run.join("eval.jsonl")).unwrap().lines().count(), 1);
 }
+
+#[test]
+fn a_run_being_trained_shows_its_last_logged_step_and_speed() {
+    let dir = tempfile::tempdir().unwrap();
+    fake_run(dir.path(), "pong", "q-baseline", 1, &[]);
+    let run = dir.path().join("pong-q-baseline-seed1");
+    fs::write(run.join("train.csv"), "env_step,updates,steps_per_s\n1000,0,80.0\n2000,100,61.4\n").unwrap();
+    let _trainer = qrl_train::persist::lock_run_folder(&run).unwrap();
+    assert_eq!(state(&run).unwrap(), RunState::Training { step: 2000, steps_per_s: Some(61.4) });
+}
