@@ -35,6 +35,7 @@
 //! episode's first frame before the episode began.
 
 use crate::model::ModelConfig;
+use crate::noise::Measurement;
 use crate::observation::{interleave, Preprocessing, FRAME_LEN, STACK};
 use crate::preprocess::{FramePreprocessor, SCREEN_LEN};
 use serde::{Deserialize, Serialize};
@@ -68,6 +69,9 @@ pub struct RecordingInfo {
     pub seed: u64,
     pub action_names: Vec<String>,
     pub episodes: Vec<EpisodeSummary>,
+    /// How the circuit was read while the game was played; absent for the paper's exact circuit.
+    #[serde(default, skip_serializing_if = "Measurement::is_exact")]
+    pub measurement: Measurement,
 }
 
 /// Emulator screens, each run-length encoded on its own as (count 1..=255, palette index) byte
@@ -251,6 +255,7 @@ impl Recording {
             seed,
             action_names: action_names.iter().map(|s| s.to_string()).collect(),
             episodes: Vec::new(),
+            measurement: Measurement::default(),
         })
     }
 

@@ -1,6 +1,6 @@
 //! `train record`: play episodes with a checkpoint and write a recording for the playground.
 
-use crate::eval::{at_least_one, open_player};
+use crate::eval::{at_least_one, open_player, MeasurementArgs};
 use anyhow::Result;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -33,6 +33,8 @@ pub struct RecordArgs {
     /// Stop after this many agent steps in all (keeps a recording small)
     #[arg(long, default_value_t = 27_000)]
     max_steps: usize,
+    #[command(flatten)]
+    measurement: MeasurementArgs,
     /// Hide the progress bar
     #[arg(long)]
     quiet: bool,
@@ -41,11 +43,13 @@ pub struct RecordArgs {
 pub fn run(args: RecordArgs) -> Result<()> {
     at_least_one("--episodes", args.episodes as u64)?;
     at_least_one("--max-steps", args.max_steps as u64)?;
-    let (mut net, info, game) = open_player(&args.checkpoint, args.epsilon, &Default::default(), args.seed)?;
+    let measurement = args.measurement.measurement();
+    let (mut net, info, game) = open_player(&args.checkpoint, args.epsilon, &measurement, args.seed)?;
     let mut env = AtariEnv::new(game, args.seed)?;
     env.start_recording();
     let mut rng = Rng::stream(args.seed, "record");
     let mut recording = Recording::new(game.name(), info.model.clone(), info.step, args.epsilon, args.seed, &ACTION_NAMES);
+    recording.info.measurement = measurement;
     let mut observation = vec![0u8; OBS_LEN];
     let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(args.max_steps as u64) };
     bar.set_style(ProgressStyle::with_template("recording {human_pos} steps  {per_sec}  {msg}").expect("a valid template"));

@@ -315,6 +315,48 @@ fn a_recording_replays_the_observations_and_q_values_of_the_game() {
 }
 
 #[test]
+fn a_recording_under_noise_and_shots_says_so_and_holds_what_the_noisy_model_computed() {
+    use qrl_core::noise::{Measurement, Noise};
+    use qrl_core::recording::Recording;
+    use std::io::Read;
+    let root = tempfile::tempdir().unwrap();
+    let run = root.path().join("run");
+    small_run(&run, "8", "400");
+    let checkpoint = run.join("checkpoints/latest/model.safetensors");
+    let file = root.path().join("noisy.qrlrec");
+    let flags = ["--noise", "0.001,0.01,0.0003,0.01", "--shots", "100", "--max-steps", "40", "--seed", "3"];
+    ok(train(
+        &[&["record", "--quiet", "--checkpoint", checkpoint.to_str().unwrap(), "--out", file.to_str().unwrap()], &flags[..]].concat(),
+    ));
+    let mut payload = Vec::new();
+    flate2::read::GzDecoder::new(std::fs::File::open(&file).unwrap()).read_to_end(&mut payload).unwrap();
+    let recording = Recording::parse(&payload).unwrap();
+    let hardware = Noise { depolarizing: 0.001, depolarizing_2q: 0.01, amplitude_damping: 0.0003, readout: 0.01 };
+    let measurement = Measurement { noise: hardware, shots: Some(100) };
+    assert_eq!(recording.info.measurement, measurement);
+
+    // The same model read the same way, its shots drawn from the same seed, computes each recorded step.
+    let bytes = std::fs::read(&checkpoint).unwrap();
+    let (mut noisy, _) = qrl_core::checkpoint::load(&bytes).unwrap();
+    noisy.set_measurement(measurement, 3).unwrap();
+    let (mut exact, _) = qrl_core::checkpoint::load(&bytes).unwrap();
+    let (mut cache, mut obs) = (qrl_core::recording::FrameCache::default(), vec![0u8; qrl_core::observation::OBS_LEN]);
+    let mut differs = 0;
+    for t in 0..recording.steps() {
+        recording.observation(t, &mut cache, &mut obs);
+        let recorded = &recording.q[t * 3..(t + 1) * 3];
+        assert_eq!(noisy.forward(&obs, 1).unwrap(), recorded, "step {t}");
+        differs += usize::from(exact.forward(&obs, 1).unwrap() != recorded);
+    }
+    assert!(
+        differs > recording.steps() / 2,
+        "the exact circuit gives the recorded Q on {} of {} steps",
+        recording.steps() - differs,
+        recording.steps()
+    );
+}
+
+#[test]
 fn killing_the_trainer_at_random_moments_loses_and_corrupts_nothing() {
     use std::time::Instant;
     let root = tempfile::tempdir().unwrap();
