@@ -60,7 +60,8 @@ pub struct MeasurementArgs {
     noise: Option<Noise>,
 }
 
-fn parse_noise(text: &str) -> Result<Noise, String> {
+/// `p1,p2,gamma,r`, as `--noise` takes it: four numbers, each a probability.
+pub fn parse_noise(text: &str) -> Result<Noise, String> {
     let values: Vec<f64> = text.split(',').map(|v| v.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| format!("{e}"))?;
     let [depolarizing, depolarizing_2q, amplitude_damping, readout] = values[..] else {
         return Err(format!("expected four numbers p1,p2,gamma,r, got {}", values.len()));

@@ -13,6 +13,9 @@ const NOT_FLAGS: [&str; 2] = ["game", "preset"];
 /// The key of the shorthand that sets every `lr.*` group at once.
 const EVERY_LR: &str = "lr";
 
+/// The key of the shorthand that sets every `noise.*` channel at once, as `train eval --noise`.
+const EVERY_NOISE: &str = "noise";
+
 /// The flags given on the command line, as a TOML layer over the config.
 #[derive(Debug, Clone, Default)]
 pub struct Overrides(pub Table);
@@ -71,6 +74,15 @@ impl Args for Overrides {
                         .help("Adam's learning rate of every group; the --lr-GROUP flags below override it"),
                 );
             }
+            if key.starts_with("noise.") && command.get_arguments().all(|arg| arg.get_id() != EVERY_NOISE) {
+                command = command.arg(
+                    Arg::new(EVERY_NOISE)
+                        .long(EVERY_NOISE)
+                        .value_parser(crate::eval::parse_noise)
+                        .value_name("P1,P2,GAMMA,R")
+                        .help("Every noise channel at once, as train eval's --noise (Skolik et al.'s hardware: 0.001,0.01,0.0003,0.01); the --noise-CHANNEL flags below override it"),
+                );
+            }
             let doc = key_doc(&key).unwrap_or_else(|| panic!("the config key {key} has a doc comment"));
             let help = format!("{} [default: {}]", doc.split_whitespace().collect::<Vec<_>>().join(" "), default_text(&defaults));
             let mut arg = value_arg(Arg::new(key.clone()).long(flag_name(&key)).action(ArgAction::Set).help(help), &defaults[0].1);
@@ -103,6 +115,16 @@ impl FromArgMatches for Overrides {
         if let Some(&rate) = matches.get_one::<f64>(EVERY_LR) {
             for group in qrl_core::optim::GROUPS {
                 set(&format!("lr.{group}"), Value::Float(rate));
+            }
+        }
+        if let Some(noise) = matches.get_one::<qrl_core::noise::Noise>(EVERY_NOISE) {
+            for (channel, p) in [
+                ("depolarizing", noise.depolarizing),
+                ("depolarizing_2q", noise.depolarizing_2q),
+                ("amplitude_damping", noise.amplitude_damping),
+                ("readout", noise.readout),
+            ] {
+                set(&format!("noise.{channel}"), Value::Float(p));
             }
         }
         for (key, defaults) in flag_keys() {
@@ -170,6 +192,10 @@ mod tests {
         assert_eq!((config.dqn.batch_size, config.total_steps, config.save_replay), (32, 500, false));
         assert_eq!((config.dqn.lr.post, config.dqn.lr.conv1, config.dqn.adam.beta1), (0.5, 0.001, 0.8));
         assert_eq!(config.dqn.reward_scale, 100.0, "the preset's value stays where no flag is given");
+        let noisy =
+            resolve(Game::Pong, "q-baseline", None, &parse(&["--noise", "0.001,0.01,0.0003,0.01", "--noise-readout", "0.02"])).unwrap();
+        let noise = noisy.noise;
+        assert_eq!((noise.depolarizing, noise.depolarizing_2q, noise.amplitude_damping, noise.readout), (0.001, 0.01, 0.0003, 0.02));
         assert!(parse(&[]).is_empty());
     }
 
