@@ -17,6 +17,7 @@ pub mod logs;
 pub mod persist;
 pub mod plot;
 pub mod plot_latent;
+pub mod plot_noise;
 pub mod record;
 pub mod run;
 pub mod state;

@@ -44,6 +44,11 @@ pub struct PlotArgs {
     /// --reference, published boxes (as results/paper/latent-hybrid.csv) in a panel of their own
     #[arg(long, conflicts_with_all = ["window", "reference_step_scale"])]
     latent: bool,
+    /// Draw a model's returns on a simulated quantum processor instead: RUNS are the CSVs of
+    /// `scripts/noise-eval` (one per game, named after it), each drawn against shots and against
+    /// each noise channel's strength
+    #[arg(long, conflicts_with_all = ["window", "reference_step_scale", "reference", "latent"])]
+    noise: bool,
 }
 
 #[derive(Clone, Copy, PartialEq, clap::ValueEnum)]
@@ -170,6 +175,9 @@ fn band_outline(points: &[(f64, f64, f64)]) -> Vec<(f64, f64)> {
 pub fn run(args: PlotArgs) -> Result<()> {
     if args.latent {
         return crate::plot_latent::run(&args.runs, &args.reference, &args.out, args.title.as_deref());
+    }
+    if args.noise {
+        return crate::plot_noise::run(&args.runs, &args.out, args.title.as_deref());
     }
     let mut folders = Vec::new();
     for path in &args.runs {
