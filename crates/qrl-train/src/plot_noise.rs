@@ -154,7 +154,7 @@ pub fn run(csvs: &[PathBuf], out: &Path, title: Option<&str>) -> Result<()> {
             .configure_series_labels()
             .background_style(WHITE.mix(0.9))
             .border_style(BLACK)
-            .position(SeriesLabelPosition::LowerRight)
+            .position(SeriesLabelPosition::UpperLeft)
             .draw()?;
 
         let strength_range = (5e-5, 0.2);
