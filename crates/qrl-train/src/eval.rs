@@ -132,7 +132,18 @@ pub fn run(args: EvalArgs) -> Result<()> {
     // Every checkpoint is read first, so that a bad one is named before any is played.
     let mut players = Vec::new();
     for path in &args.checkpoint {
-        players.push((path, open_player(path, args.epsilon, &args.measurement.measurement(), args.seed)?));
+        let player = open_player(path, args.epsilon, &args.measurement.measurement(), args.seed)?;
+        let trained = player.1.measurement;
+        if !trained.is_exact() && args.measurement.measurement().is_exact() {
+            let noise = trained.noise;
+            let (p1, p2, gamma, r) = (noise.depolarizing, noise.depolarizing_2q, noise.amplitude_damping, noise.readout);
+            let shots = trained.shots.map(|n| format!(" --shots {n}")).unwrap_or_default();
+            eprintln!(
+                "note: {} was trained on a noisy circuit and is played on the exact one; to play it as it was trained, add --noise {p1},{p2},{gamma},{r}{shots}",
+                path.display()
+            );
+        }
+        players.push((path, player));
     }
     let bar = ProgressBar::new((args.episodes * players.len()) as u64);
     bar.set_style(ProgressStyle::with_template("episode {pos}/{len}  {msg}").expect("a valid template"));

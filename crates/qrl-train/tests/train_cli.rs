@@ -357,6 +357,22 @@ fn a_recording_under_noise_and_shots_says_so_and_holds_what_the_noisy_model_comp
 }
 
 #[test]
+fn evaluating_a_noise_trained_checkpoint_exactly_says_how_to_play_it_as_trained() {
+    let root = tempfile::tempdir().unwrap();
+    let run = root.path().join("noisy");
+    ok(train(&[&SMALL[..], &["--steps", "400", "--noise", "0.001,0.01,0.0003,0.01", "--out", run.to_str().unwrap()]].concat()));
+    let checkpoint = run.join("checkpoints/latest");
+    let eval = |flags: &[&str]| {
+        let out = train(&[&["eval", "--episodes", "1", "--max-steps", "50", "--checkpoint", checkpoint.to_str().unwrap()], flags].concat());
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    let exact = eval(&[]);
+    assert!(exact.contains("was trained on a noisy circuit") && exact.contains("add --noise 0.001,0.01,0.0003,0.01"), "{exact}");
+    assert!(!eval(&["--noise", "0.001,0.01,0.0003,0.01"]).contains("note:"), "played as trained: no note");
+}
+
+#[test]
 fn killing_the_trainer_at_random_moments_loses_and_corrupts_nothing() {
     use std::time::Instant;
     let root = tempfile::tempdir().unwrap();
