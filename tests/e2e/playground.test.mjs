@@ -328,6 +328,34 @@ test("under noise the page's qubits are the native density matrix's, and the set
   await page.click("#panel-noise > summary");
 });
 
+test("a recording played under noise sets the noise panel to its setting", async () => {
+  const train = fileURLToPath(new URL("../../target/release/train", import.meta.url));
+  await mkdir(OUT, { recursive: true });
+  const file = join(OUT, "pong-noisy.qrlrec");
+  const checkpoint = join(WEB, "assets", "pong.safetensors");
+  const noise = ["--noise", "0.001,0.01,0.0003,0.01", "--shots", "1000", "--max-steps", "20"];
+  execFileSync(train, ["record", "--quiet", "--checkpoint", checkpoint, "--out", file, ...noise]);
+  const files = [
+    { name: "pong.safetensors", mimeType: "application/octet-stream", buffer: await readFile(checkpoint) },
+    { name: "pong-noisy.qrlrec", mimeType: "application/octet-stream", buffer: await readFile(file) },
+  ];
+  await page.setInputFiles("#files", files);
+  await page.waitForFunction(() => document.getElementById("status").textContent.includes("played under noise"));
+  assert.match(await page.textContent("#status"), /played under noise 0\.001,0\.01,0\.0003,0\.01 with 1000 shots/);
+  assert.deepEqual(await page.$$eval(".noise-controls input", (els) => els.map((e) => e.value)), [
+    "1000",
+    "0.001",
+    "0.01",
+    "0.0003",
+    "0.01",
+  ]);
+  await page.click("#panel-noise > summary");
+  await page.click("#noise-off");
+  await page.click("#panel-noise > summary");
+  await page.selectOption("#game", "pong");
+  await page.waitForFunction(() => /^pong: .*recording of 3225 steps, episode/.test(document.getElementById("status").textContent));
+});
+
 test("at 1440x900 and 1920x1080 the screen, the Q-values, the qubits and the circuit are on one screen, replaying and live", async () => {
   for (const viewport of [
     { width: 1440, height: 900 },

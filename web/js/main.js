@@ -124,13 +124,16 @@ function install(modelBytes, recordingPayload) {
   fineTune.stop();
   shown.model?.free();
   shown.replay?.free();
+  const info = replay.info;
+  // A recording played on a noisy circuit is shown under that circuit.
+  if (info.measurement) noise.showMeasurement(info.measurement);
   noise.applyTo(model);
   const latentBoxes = replay.latentBoxes();
   Object.assign(shown, {
     model,
     modelBytes,
     replay,
-    info: replay.info,
+    info,
     recordingBytes: recordingPayload,
     recordedQ: replay.recordedQ(),
     latentBoxes,
@@ -155,8 +158,12 @@ function install(modelBytes, recordingPayload) {
 function describe() {
   const info = shown.model.info;
   const episodes = shown.info.episodes.map((e) => e.return).join(", ");
+  const played = shown.info.measurement;
+  const under = played
+    ? `, played under noise ${Object.values(played.noise).join(",")}${played.shots ? ` with ${played.shots} shots` : ""} (the noise panel is set to it)`
+    : "";
   say(
-    `${info.game}: ${info.model.kind} model (n=${info.model.qubits}, L=${info.model.layers}, ${shown.model.parameterCount.toLocaleString()} parameters) trained ${info.step.toLocaleString()} steps; recording of ${shown.replay.steps} steps, episode returns ${episodes}.`,
+    `${info.game}: ${info.model.kind} model (n=${info.model.qubits}, L=${info.model.layers}, ${shown.model.parameterCount.toLocaleString()} parameters) trained ${info.step.toLocaleString()} steps; recording of ${shown.replay.steps} steps${under}, episode returns ${episodes}.`,
   );
 }
 

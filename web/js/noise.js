@@ -10,9 +10,12 @@ const SPREAD_DRAWS = 20;
 export function createNoise({ onChange }) {
   const inputs = [...Object.values(CHANNELS), "noise-shots"].map($);
   const note = $("noise-status").textContent;
-  const set = (values) => {
+  const fill = (values) => {
     for (const [channel, id] of Object.entries(CHANNELS)) $(id).value = String(values[channel] ?? 0);
     $("noise-shots").value = values.shots ? String(values.shots) : "";
+  };
+  const set = (values) => {
+    fill(values);
     onChange();
   };
   for (const input of inputs) input.addEventListener("change", onChange);
@@ -42,6 +45,11 @@ export function createNoise({ onChange }) {
         $("noise-status").textContent = `not applied: ${err.message}`;
         $("noise-status").classList.add("error");
       }
+    },
+    // Sets the panel to the measurement a recording was played under (`{noise, shots}`), for the
+    // caller to apply to the model it installs.
+    showMeasurement(measurement) {
+      fill({ ...measurement.noise, shots: measurement.shots });
     },
     saveTo(params) {
       const s = settings();

@@ -461,7 +461,8 @@ impl Replay {
         self.rec.frame_count()
     }
 
-    /// `{game, model, checkpoint_step, preprocessing, epsilon, seed, action_names, episodes}`.
+    /// `{game, model, checkpoint_step, preprocessing, epsilon, seed, action_names, episodes}`, and
+    /// `measurement` for a game played under noise or shots.
     #[wasm_bindgen(getter)]
     pub fn info(&self) -> Result<JsValue, JsError> {
         to_js(&self.rec.info)
