@@ -4,12 +4,12 @@
 //! Every activation in the models is a row-major `[rows, cols]` slice; a transposed operand is the
 //! same slice read with swapped strides, so no product copies its (large) inputs.
 //!
-//! Natively on a processor with AVX-512 or AVX2 and FMA (`cfg(vector_kernel)`, set by build.rs), the products whose output width is a
-//! multiple of 16 and whose inner dimension is long (every conv layer's forward product and weight
-//! gradient, and the widest dense products) run on the kernel in `simd`; the rest, and all of the
-//! browser's products, go to matrixmultiply. The kernel reads its left operand in place, with any
-//! strides (a broadcast per element, no packed copy), and sums every output element in one fixed
-//! order, the same on either vector width.
+//! On a processor with AVX-512 or AVX2 and FMA, and in the browser with WebAssembly SIMD
+//! (`cfg(vector_kernel)`, set by build.rs), the products whose output width is a multiple of 16 and
+//! whose inner dimension is long (every conv layer's forward product and weight gradient, and the
+//! widest dense products) run on the kernel in `simd`; the rest go to matrixmultiply. The kernel
+//! reads its left operand in place, with any strides (a broadcast per element, no packed copy), and
+//! sums every output element in one fixed order, the same on every vector width.
 //!
 //! Why not nalgebra's `gemm`, which calls the same matrixmultiply for large matrices: for small
 //! ones (any side of 5 or less, e.g. a batch of one) nalgebra 0.35 falls back to its own loops,
@@ -68,7 +68,7 @@ pub fn gemm(alpha: f32, a: Operand, b: Operand, beta: f32, c: &mut [f32]) {
     gemm_matrixmultiply(alpha, a, b, beta, c);
 }
 
-/// The kernel [`gemm`] runs a product of these dimensions on: "avx512", "avx2" or "matrixmultiply".
+/// The kernel [`gemm`] runs a product of these dimensions on: "avx512", "avx2", "simd128" or "matrixmultiply".
 pub fn kernel_for(m: usize, k: usize, n: usize, b_transposed: bool) -> &'static str {
     #[cfg(vector_kernel)]
     if !b_transposed && simd::takes(m, k, n) {
@@ -78,7 +78,7 @@ pub fn kernel_for(m: usize, k: usize, n: usize, b_transposed: bool) -> &'static 
     "matrixmultiply"
 }
 
-/// The vector unit the kernel runs on, "avx512" or "avx2", or None where there is no kernel.
+/// The vector unit the kernel runs on, "avx512", "avx2" or "simd128", or None where there is no kernel.
 pub fn vector_unit() -> Option<&'static str> {
     #[cfg(vector_kernel)]
     return Some(simd::UNIT);
@@ -122,14 +122,18 @@ pub fn transpose(a: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     t
 }
 
-/// `c = alpha * a b + beta * c` on the processor's widest vectors, AVX-512 or AVX2 with FMA:
-/// register tiles of several rows by a few vectors of columns, the inner dimension in blocks of
-/// 256 so that a block of `b` stays in the L1 cache while the tiles of `a` beside it stream past.
+/// `c = alpha * a b + beta * c` on the processor's widest vectors, AVX-512 or AVX2 with FMA, or
+/// WebAssembly's 128-bit SIMD in the browser: register tiles of several rows by a few vectors of
+/// columns, the inner dimension in blocks of 256 so that a block of `b` stays in the L1 cache while
+/// the tiles of `a` beside it stream past.
 ///
-/// Every output element is summed in the same order on both (a fused multiply-add per inner
-/// index, block by block), so the two give the same bits: a run repeats itself on either.
+/// Every output element is summed in the same order on every width (a multiply-add per inner
+/// index, block by block; [`in_kernel_order`] writes it out), so AVX-512 and AVX2 give the same
+/// bits: a run repeats itself on either. WebAssembly SIMD has no fused multiply-add (relaxed SIMD
+/// has one, but not in every browser), so there each multiply-add rounds twice ([`FUSED`]).
 #[cfg(vector_kernel)]
 pub mod simd {
+    #[cfg(target_arch = "x86_64")]
     use std::arch::x86_64::*;
 
     const KC: usize = 256;
@@ -142,17 +146,26 @@ pub mod simd {
     }
 
     /// The name of the vector unit the kernel runs on.
-    pub const UNIT: &str = if cfg!(target_feature = "avx512f") { "avx512" } else { "avx2" };
+    pub const UNIT: &str = if cfg!(target_arch = "wasm32") {
+        "simd128"
+    } else if cfg!(target_feature = "avx512f") {
+        "avx512"
+    } else {
+        "avx2"
+    };
+
+    /// Whether a multiply-add rounds once (x86's FMA) or twice (WebAssembly SIMD).
+    pub const FUSED: bool = cfg!(target_arch = "x86_64");
 
     /// One vector register of `LANES` floats, and the few operations the kernel needs, on one
     /// width's intrinsics. Each is unsafe as the intrinsics are: it needs the instructions of its
-    /// width (AVX-512F, or AVX2 and FMA), which the build's target features guarantee wherever
-    /// this module is compiled (`cfg(vector_kernel)`).
+    /// width (AVX-512F, AVX2 and FMA, or WebAssembly SIMD), which the build's target features
+    /// guarantee wherever this module is compiled (`cfg(vector_kernel)`).
     #[derive(Clone, Copy)]
     struct V(Register);
 
     macro_rules! vector_ops {
-        ($register:ty, $lanes:literal, $zero:ident, $splat:ident, $load:ident, $store:ident, $fmadd:ident, $mul:ident) => {
+        ($register:ty, $lanes:literal, $zero:path, $splat:path, $load:path, $store:path, $mul_add:path, $mul:path) => {
             type Register = $register;
             impl V {
                 const LANES: usize = $lanes;
@@ -182,13 +195,13 @@ pub mod simd {
                 unsafe fn store(self, p: *mut f32) {
                     $store(p, self.0)
                 }
-                /// self * b + c, rounded once.
+                /// self * b + c, rounded once where [`FUSED`].
                 ///
                 /// # Safety
                 /// The processor has the vector unit of [`V`].
                 #[inline(always)]
                 unsafe fn mul_add(self, b: Self, c: Self) -> Self {
-                    Self($fmadd(self.0, b.0, c.0))
+                    Self($mul_add(self.0, b.0, c.0))
                 }
                 /// # Safety
                 /// The processor has the vector unit of [`V`].
@@ -200,10 +213,40 @@ pub mod simd {
         };
     }
 
-    #[cfg(target_feature = "avx512f")]
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
     vector_ops!(__m512, 16, _mm512_setzero_ps, _mm512_set1_ps, _mm512_loadu_ps, _mm512_storeu_ps, _mm512_fmadd_ps, _mm512_mul_ps);
-    #[cfg(not(target_feature = "avx512f"))]
+    #[cfg(all(target_arch = "x86_64", not(target_feature = "avx512f")))]
     vector_ops!(__m256, 8, _mm256_setzero_ps, _mm256_set1_ps, _mm256_loadu_ps, _mm256_storeu_ps, _mm256_fmadd_ps, _mm256_mul_ps);
+    #[cfg(target_arch = "wasm32")]
+    vector_ops!(v128, 4, wasm::zero, f32x4_splat, wasm::load, wasm::store, wasm::mul_add, f32x4_mul);
+
+    /// WebAssembly SIMD's operations in the shapes of x86's intrinsics.
+    #[cfg(target_arch = "wasm32")]
+    mod wasm {
+        pub use std::arch::wasm32::*;
+        #[inline(always)]
+        pub fn zero() -> v128 {
+            f32x4_splat(0.0)
+        }
+        /// # Safety
+        /// 16 bytes at `p` are readable (WebAssembly loads need no alignment).
+        #[inline(always)]
+        pub unsafe fn load(p: *const f32) -> v128 {
+            v128_load(p.cast())
+        }
+        /// # Safety
+        /// 16 bytes at `p` are writable.
+        #[inline(always)]
+        pub unsafe fn store(p: *mut f32, v: v128) {
+            v128_store(p.cast(), v)
+        }
+        #[inline(always)]
+        pub fn mul_add(a: v128, b: v128, c: v128) -> v128 {
+            f32x4_add(f32x4_mul(a, b), c)
+        }
+    }
+    #[cfg(target_arch = "wasm32")]
+    use wasm::{f32x4_mul, f32x4_splat, v128};
 
     /// Independent chains of fused multiply-adds in [`fma_probe`]: enough to keep both FMA units
     /// busy through their latency (2 units x 4-5 cycles), as many as the registers hold.
@@ -241,7 +284,7 @@ pub mod simd {
 
     /// Register tiles, by output width: (vectors of columns, rows). AVX-512 has 32 registers, of
     /// which up to 28 accumulate; AVX2 has 16, of which 12 do; the rest hold a row of `b` and a
-    /// broadcast of `a`.
+    /// broadcast of `a`. The browser compiles WebAssembly's vectors to the same 16 registers.
     fn tile_shape(n: usize) -> (usize, usize) {
         if cfg!(not(target_feature = "avx512f")) {
             (2, 6)
@@ -318,7 +361,44 @@ pub mod simd {
         }
     }
 
-    /// c[R, LANES NV] = alpha * a[R, kc] b[kc, LANES NV] + beta * c, the accumulators in registers.
+    /// What [`gemm`] computes for each output element of row-major `a[m, k] b[k, n]`, one scalar at
+    /// a time: a multiply-add per inner index (fused where [`FUSED`]) in blocks of 256, each block's
+    /// sum scaled by alpha and added to beta (then 1) times what is there. The kernel's tests hold
+    /// it to these bits, natively and in the browser.
+    pub fn in_kernel_order(alpha: f32, a: &[f32], (m, k): (usize, usize), b: &[f32], n: usize, beta: f32, c: &mut [f32]) {
+        let mul_add = |x: f32, y: f32, z: f32| if FUSED { x.mul_add(y, z) } else { x * y + z };
+        for i in 0..m {
+            for j in 0..n {
+                for (block, k0) in (0..k).step_by(KC).enumerate() {
+                    let mut sum = 0.0f32;
+                    for p in k0..k.min(k0 + KC) {
+                        sum = mul_add(a[i * k + p], b[p * n + j], sum);
+                    }
+                    let beta = if block == 0 { beta } else { 1.0 };
+                    let scaled = alpha * sum;
+                    c[i * n + j] = if beta == 0.0 { scaled } else { mul_add(beta, c[i * n + j], scaled) };
+                }
+            }
+        }
+    }
+
+    /// `$body` once for each `$index` of the list below that is under `$bound`, written out rather
+    /// than looped: with every index a constant, the accumulators stay in registers at any
+    /// optimisation level, even in the browser's size-optimised build, where the compiler unrolls no loop.
+    macro_rules! unrolled {
+        ($index:ident < $bound:expr; $body:block) => {
+            unrolled!(@each $index < $bound; $body; 0 1 2 3 4 5 6 7 8 9 10 11 12 13)
+        };
+        (@each $index:ident < $bound:expr; $body:block; $($n:literal)*) => {
+            $({
+                let $index: usize = $n;
+                if $index < $bound $body
+            })*
+        };
+    }
+
+    /// c[R, LANES NV] = alpha * a[R, kc] b[kc, LANES NV] + beta * c, the accumulators in registers
+    /// (at most 14 rows of 4 vectors).
     ///
     /// # Safety
     ///
@@ -339,31 +419,32 @@ pub mod simd {
         alpha: f32,
         beta: f32,
     ) {
+        const { assert!(R <= 14 && NV <= 4) };
         let mut acc = [[V::zero(); NV]; R];
         let (mut a, mut b) = (a, b);
         for _ in 0..kc {
             let mut bv = [V::zero(); NV];
-            for (v, bv) in bv.iter_mut().enumerate() {
-                *bv = V::load(b.add(V::LANES * v));
-            }
-            for (r, acc) in acc.iter_mut().enumerate() {
+            unrolled!(v < NV; {
+                bv[v] = V::load(b.add(V::LANES * v));
+            });
+            unrolled!(r < R; {
                 let x = V::splat(*a.offset(r as isize * rsa));
-                for v in 0..NV {
-                    acc[v] = x.mul_add(bv[v], acc[v]);
-                }
-            }
+                unrolled!(v < NV; {
+                    acc[r][v] = x.mul_add(bv[v], acc[r][v]);
+                });
+            });
             a = a.offset(csa);
             b = b.add(ldb);
         }
         let alpha = V::splat(alpha);
-        for (r, acc) in acc.iter().enumerate() {
-            for (v, &sum) in acc.iter().enumerate() {
+        unrolled!(r < R; {
+            unrolled!(v < NV; {
                 let out = c.add(r * ldc + V::LANES * v);
-                let scaled = alpha.mul(sum);
+                let scaled = alpha.mul(acc[r][v]);
                 let value = if beta == 0.0 { scaled } else { V::splat(beta).mul_add(V::load(out), scaled) };
                 value.store(out);
-            }
-        }
+            });
+        });
     }
 }
 
@@ -425,26 +506,6 @@ mod tests {
         }
     }
 
-    /// What the vector kernel computes for each output element, one scalar at a time: a fused
-    /// multiply-add per inner index in blocks of 256, each block's sum scaled by alpha and added
-    /// to beta (then 1) times what is there.
-    #[cfg(vector_kernel)]
-    fn in_kernel_order(alpha: f32, a: &[f32], (m, k): (usize, usize), b: &[f32], n: usize, beta: f32, c: &mut [f32]) {
-        for i in 0..m {
-            for j in 0..n {
-                for (block, k0) in (0..k).step_by(256).enumerate() {
-                    let mut sum = 0.0f32;
-                    for p in k0..k.min(k0 + 256) {
-                        sum = a[i * k + p].mul_add(b[p * n + j], sum);
-                    }
-                    let beta = if block == 0 { beta } else { 1.0 };
-                    let scaled = alpha * sum;
-                    c[i * n + j] = if beta == 0.0 { scaled } else { beta.mul_add(c[i * n + j], scaled) };
-                }
-            }
-        }
-    }
-
     #[test]
     #[cfg(vector_kernel)]
     fn the_vector_kernel_gives_the_same_bits_as_its_order_written_out() {
@@ -458,7 +519,7 @@ mod tests {
             let start: Vec<f32> = (0..m * n).map(|_| rng.normal() as f32).collect();
             for (alpha, beta) in [(1.0, 0.0), (0.5, 0.75)] {
                 let mut expected = start.clone();
-                in_kernel_order(alpha, &a, (m, k), &b, n, beta, &mut expected);
+                simd::in_kernel_order(alpha, &a, (m, k), &b, n, beta, &mut expected);
                 for (case, oa) in [Operand::new(&a, m, k), Operand::new(&at, k, m).t()].into_iter().enumerate() {
                     let mut c = start.clone();
                     gemm(alpha, oa, Operand::new(&b, k, n), beta, &mut c);

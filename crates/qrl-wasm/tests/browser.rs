@@ -295,3 +295,30 @@ fn feature_means_add_up_the_same_in_any_slices_and_batches() {
     assert!(whole.add(&mut model, &mut replay, 5, 5).is_err());
     assert!(whole.add(&mut model, &mut replay, 0, steps + 1).is_err());
 }
+
+#[wasm_bindgen_test]
+#[cfg(target_feature = "simd128")]
+fn the_browsers_vector_kernel_gives_its_orders_bits_and_the_true_product() {
+    use qrl_core::linalg::{gemm, kernel_for, simd, Operand};
+    let mut rng = qrl_core::rng::Rng::seed(3);
+    // The paper's conv products at a batch of one, (positions, inputs, channels), and tiles cut short.
+    for (m, k, n) in [(400, 256, 32), (81, 512, 64), (49, 576, 64), (13, 700, 16), (7, 129, 48)] {
+        assert_eq!(kernel_for(m, k, n, false), "simd128");
+        let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
+        let b: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
+        let start: Vec<f32> = (0..m * n).map(|_| rng.normal() as f32).collect();
+        for (alpha, beta) in [(1.0, 0.0), (0.5, 0.75)] {
+            let mut c = start.clone();
+            gemm(alpha, Operand::new(&a, m, k), Operand::new(&b, k, n), beta, &mut c);
+            let mut in_order = start.clone();
+            simd::in_kernel_order(alpha, &a, (m, k), &b, n, beta, &mut in_order);
+            assert!(c.iter().zip(&in_order).all(|(x, y)| x.to_bits() == y.to_bits()), "({m}, {k}, {n}): not the kernel's order");
+            for (index, &got) in c.iter().enumerate() {
+                let (i, j) = (index / n, index % n);
+                let exact: f64 = (0..k).map(|p| a[i * k + p] as f64 * b[p * n + j] as f64).sum();
+                let exact = alpha as f64 * exact + beta as f64 * start[index] as f64;
+                assert!((got as f64 - exact).abs() < 1e-3, "({m}, {k}, {n}) at ({i}, {j}): {got} vs {exact}");
+            }
+        }
+    }
+}
