@@ -75,41 +75,6 @@ fn to_js<T: serde::Serialize>(value: &T) -> Result<JsValue, JsError> {
     value.serialize(&serde_wasm_bindgen::Serializer::json_compatible()).map_err(|e| JsError::new(&e.to_string()))
 }
 
-/// The colour between the conv panel's tiles, RGBA.
-const CONV_GAP: [u8; 4] = [216, 221, 230, 255];
-
-/// A conv layer's activations on one frame, in brief: their shape `[height, width, channels]`,
-/// their largest value, the share above zero, and each map's largest value.
-#[derive(Serialize)]
-struct ConvSummary {
-    name: &'static str,
-    height: usize,
-    width: usize,
-    channels: usize,
-    max: f32,
-    active: f64,
-    channel_max: Vec<f32>,
-}
-
-impl ConvSummary {
-    fn of(layer: &qrl_core::model::ConvActivations) -> Self {
-        let values = layer.sample(0);
-        let mut channel_max = vec![0.0f32; layer.channels];
-        for pixel in values.chunks_exact(layer.channels) {
-            channel_max.iter_mut().zip(pixel).for_each(|(m, &v)| *m = m.max(v));
-        }
-        ConvSummary {
-            name: layer.name,
-            height: layer.height,
-            width: layer.width,
-            channels: layer.channels,
-            max: channel_max.iter().fold(0.0f32, |m, &v| m.max(v)),
-            active: values.iter().filter(|&&v| v > 0.0).count() as f64 / values.len() as f64,
-            channel_max,
-        }
-    }
-}
-
 /// The learning-rate groups, in the trainer's order (`qrl_core::optim::GROUPS`): the fine-tune
 /// panel offers these.
 #[wasm_bindgen(js_name = learningRateGroups)]
@@ -267,66 +232,39 @@ impl Model {
         self.net.expectations().map(<[f64]>::to_vec).unwrap_or_default()
     }
 
-    /// Each conv layer's activations of the last forward pass (first sample), with their summary
-    /// (see [`ConvSummary`]) and `values` as `[height, width, channels]`.
+    /// The last forward pass's conv layers after their ReLU, for its first observation: an array of
+    /// `{name, height, width, channels, values, max, active, channel_max}`, `values` a Float32Array
+    /// of `height x width x channels` (channels innermost), `active` the share of values above zero,
+    /// `channel_max` a Float32Array of each map's largest value.
     #[wasm_bindgen(js_name = convMaps)]
     pub fn conv_maps(&self) -> Result<js_sys::Array, JsError> {
-        let maps = js_sys::Array::new();
-        for (layer, summary) in self.net.conv_activations().iter().zip(self.conv_summaries()?) {
-            let map = to_js(&summary)?;
-            js_sys::Reflect::set(&map, &"values".into(), &js_sys::Float32Array::from(layer.sample(0)).into())
-                .map_err(|_| JsError::new("cannot build the conv maps object"))?;
-            maps.push(&map);
-        }
-        Ok(maps)
-    }
-
-    /// Draws each conv layer's feature maps of the last forward pass into its canvas (conv1, conv2,
-    /// conv3 in order), which takes the size of a grid of `columns` tiles a row, one pixel apart:
-    /// each map in grey, the square root of its share of the layer's largest value (which lifts
-    /// the many weak values out of the black that a few strong ones would leave them in). Returns
-    /// each layer's [`ConvSummary`], for the captions and for naming a map under the pointer.
-    #[wasm_bindgen(js_name = drawConvMaps)]
-    pub fn draw_conv_maps(&self, canvases: Vec<CanvasRenderingContext2d>, columns: usize) -> Result<JsValue, JsError> {
-        let summaries = self.conv_summaries()?;
-        if canvases.len() != summaries.len() || columns == 0 {
-            return Err(JsError::new(&format!(
-                "the conv maps are drawn into {} canvases with at least one tile a row, got {} canvases and {columns}",
-                summaries.len(),
-                canvases.len()
-            )));
-        }
-        for ((layer, summary), canvas) in self.net.conv_activations().iter().zip(&summaries).zip(&canvases) {
-            let (height, width, channels) = (layer.height, layer.width, layer.channels);
-            let rows = channels.div_ceil(columns);
-            let (grid_width, grid_height) = (columns * (width + 1) - 1, rows * (height + 1) - 1);
-            let mut rgba = CONV_GAP.repeat(grid_width * grid_height);
-            let scale = if summary.max > 0.0 { 1.0 / summary.max } else { 0.0 };
-            for (pixel, values) in layer.sample(0).chunks_exact(channels).enumerate() {
-                let (y, x) = (pixel / width, pixel % width);
-                for (c, &v) in values.iter().enumerate() {
-                    let (top, left) = ((c / columns) * (height + 1), (c % columns) * (width + 1));
-                    let grey = (255.0 * (v * scale).sqrt()).round() as u8;
-                    let at = 4 * ((top + y) * grid_width + left + x);
-                    rgba[at..at + 3].fill(grey);
-                }
-            }
-            if let Some(element) = canvas.canvas() {
-                if element.width() != grid_width as u32 || element.height() != grid_height as u32 {
-                    element.set_width(grid_width as u32);
-                    element.set_height(grid_height as u32);
-                }
-            }
-            put_pixels(canvas, &rgba, grid_width, grid_height)?;
-        }
-        to_js(&summaries)
-    }
-
-    fn conv_summaries(&self) -> Result<Vec<ConvSummary>, JsError> {
         if self.net.batch() == 0 {
             return Err(JsError::new("no forward pass yet: call analyze or forward first"));
         }
-        Ok(self.net.conv_activations().iter().map(ConvSummary::of).collect())
+        let set = |object: &js_sys::Object, key: &str, value: JsValue| {
+            js_sys::Reflect::set(object, &key.into(), &value).map_err(|_| JsError::new("cannot build the conv maps object"))
+        };
+        let maps = js_sys::Array::new();
+        for layer in self.net.conv_activations() {
+            let values = layer.sample(0);
+            let max = values.iter().fold(0.0f32, |m, &v| m.max(v));
+            let active = values.iter().filter(|&&v| v > 0.0).count() as f64 / values.len() as f64;
+            let mut channel_max = vec![0.0f32; layer.channels];
+            for pixel in values.chunks_exact(layer.channels) {
+                channel_max.iter_mut().zip(pixel).for_each(|(m, &v)| *m = m.max(v));
+            }
+            let map = js_sys::Object::new();
+            set(&map, "name", layer.name.into())?;
+            set(&map, "height", layer.height.into())?;
+            set(&map, "width", layer.width.into())?;
+            set(&map, "channels", layer.channels.into())?;
+            set(&map, "values", js_sys::Float32Array::from(values).into())?;
+            set(&map, "max", max.into())?;
+            set(&map, "active", active.into())?;
+            set(&map, "channel_max", js_sys::Float32Array::from(&channel_max[..]).into())?;
+            maps.push(&map);
+        }
+        Ok(maps)
     }
 
     /// The model as checkpoint bytes, loadable by `train eval` and by this page.

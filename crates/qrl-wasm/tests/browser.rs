@@ -118,7 +118,7 @@ fn a_checkpoint_gives_the_native_q_values_in_the_browser() {
         let shape = [get("height"), get("width"), get("channels")].map(|v| v.as_f64().unwrap() as usize);
         assert_eq!(values.len(), shape.iter().product::<usize>(), "{}", native.name);
         assert_eq!(get("name").as_string().unwrap(), native.name);
-        let channel_max: Vec<f32> = js_sys::Float32Array::new(&get("channel_max")).to_vec();
+        let channel_max: Vec<f32> = js_sys::Float32Array::from(get("channel_max")).to_vec();
         assert_eq!(channel_max.len(), shape[2]);
         for (c, &m) in channel_max.iter().enumerate() {
             let by_hand = values.iter().skip(c).step_by(shape[2]).fold(0.0f32, |a, &v| a.max(v));
