@@ -4,12 +4,18 @@
 // panel open, as the share of one core its two threads compute (the emulator worker's steps and the
 // page's frames, as each times itself). Prints JSON lines like `train bench`.
 // Run with nothing else busy: `node tests/e2e/bench.mjs` (after scripts/build-web); with
-// `--profile` it also prints where the time goes (the functions with the most self time).
+// `--profile` it also prints where the time goes (the functions with the most self time). With
+// `--vs DIR/web` (another checkout's built page) it replays both in turn, 30 frames at a time, and
+// prints the ratio of their per-frame medians pair by pair, which the machine's drift leaves
+// meaningful (as farm-bench's --vs does for whole commands).
+import { resolve } from "node:path";
 import { launchChromium, openPlayground, serveWeb } from "./harness.mjs";
 
 const FRAMES = 300;
 const LIVE_SECONDS = 20;
 const PROFILE = process.argv.includes("--profile");
+const VS = process.argv.includes("--vs") ? resolve(process.argv[process.argv.indexOf("--vs") + 1]) : null;
+const BLOCK = 30;
 
 // Self time per function from a CDP CPU profile, largest first.
 function selfTimes(profile, top = 20) {
@@ -26,50 +32,99 @@ function selfTimes(profile, top = 20) {
     .slice(0, top)
     .map(([name, t]) => ({ name, percent: +((100 * t) / total).toFixed(1) }));
 }
-const server = await serveWeb();
-const browser = await launchChromium();
-try {
-  for (const game of ["pong", "breakout"]) {
-    const page = await openPlayground(browser, server.base, `#game=${game}`);
-    const cdp = PROFILE ? await page.context().newCDPSession(page) : null;
-    if (cdp) {
-      await cdp.send("Profiler.enable");
-      await cdp.send("Profiler.setSamplingInterval", { interval: 100 });
-      await cdp.send("Profiler.start");
-    }
-    const ms = await page.evaluate(async (frames) => {
+
+// The page's own time for each of `frames` frames, scrubbing from step `from`, one per animation frame.
+function replayFrames(page, frames, from) {
+  return page.evaluate(
+    async ([frames, from]) => {
       const scrub = document.getElementById("scrub");
       const timing = document.getElementById("timing");
       const steps = Number(scrub.max) + 1;
       const times = [];
-      for (let i = 0; i < frames; i++) {
+      for (let i = from; i < from + frames; i++) {
         await new Promise(requestAnimationFrame);
         scrub.value = String(i % steps);
         scrub.dispatchEvent(new Event("input"));
         times.push(Number(timing.dataset.ms));
       }
       return times;
-    }, FRAMES);
-    const sorted = [...ms.slice(20)].sort((a, b) => a - b);
-    const at = (p) => sorted[Math.min(sorted.length - 1, Math.floor(p * sorted.length))];
-    const mean = sorted.reduce((s, v) => s + v, 0) / sorted.length;
-    console.log(
-      JSON.stringify({
-        name: "page_frame",
-        game,
-        frames: sorted.length,
-        mean_ms: +mean.toFixed(3),
-        median_ms: +at(0.5).toFixed(3),
-        p90_ms: +at(0.9).toFixed(3),
-      }),
-    );
+    },
+    [frames, from],
+  );
+}
+
+const sortedOf = (values) => [...values].sort((a, b) => a - b);
+const quantile = (sorted, p) => sorted[Math.min(sorted.length - 1, Math.floor(p * sorted.length))];
+const median = (values) => quantile(sortedOf(values), 0.5);
+
+function frameLine(game, times, build) {
+  const sorted = sortedOf(times);
+  const mean = sorted.reduce((s, v) => s + v, 0) / sorted.length;
+  return JSON.stringify({
+    name: "page_frame",
+    game,
+    ...(build ? { build } : {}),
+    frames: sorted.length,
+    mean_ms: +mean.toFixed(3),
+    median_ms: +quantile(sorted, 0.5).toFixed(3),
+    p90_ms: +quantile(sorted, 0.9).toFixed(3),
+  });
+}
+
+const server = await serveWeb();
+const other = VS ? await serveWeb(VS) : null;
+const browser = await launchChromium();
+try {
+  for (const game of ["pong", "breakout"]) {
+    const page = await openPlayground(browser, server.base, `#game=${game}`);
+    if (other) {
+      // Both pages warm up, then take turns; the first of each pair alternates too.
+      const vs = await openPlayground(browser, other.base, `#game=${game}`);
+      await replayFrames(page, 20, 0);
+      await replayFrames(vs, 20, 0);
+      const [mine, theirs, ratios] = [[], [], []];
+      for (let block = 0; block < FRAMES / BLOCK; block++) {
+        const from = 20 + block * BLOCK;
+        const order = block % 2 ? [vs, page] : [page, vs];
+        const [first, second] = [await replayFrames(order[0], BLOCK, from), await replayFrames(order[1], BLOCK, from)];
+        const [a, b] = block % 2 ? [second, first] : [first, second];
+        mine.push(...a);
+        theirs.push(...b);
+        ratios.push(median(a) / median(b));
+      }
+      console.log(frameLine(game, mine, "this"));
+      console.log(frameLine(game, theirs, VS));
+      const sorted = sortedOf(ratios);
+      console.log(
+        JSON.stringify({
+          name: "page_frame_ratio",
+          game,
+          pairs: ratios.length,
+          median: +quantile(sorted, 0.5).toFixed(3),
+          min: +sorted[0].toFixed(3),
+          max: +sorted[sorted.length - 1].toFixed(3),
+        }),
+      );
+      await vs.close();
+      await page.close();
+      continue;
+    }
+    const cdp = PROFILE ? await page.context().newCDPSession(page) : null;
+    if (cdp) {
+      await cdp.send("Profiler.enable");
+      await cdp.send("Profiler.setSamplingInterval", { interval: 100 });
+      await cdp.send("Profiler.start");
+    }
+    const ms = await replayFrames(page, FRAMES, 0);
+    console.log(frameLine(game, ms.slice(20)));
     if (cdp) {
       const { profile } = await cdp.send("Profiler.stop");
       for (const entry of selfTimes(profile)) console.log(JSON.stringify({ name: "page_profile", game, ...entry }));
     }
     await page.close();
   }
-  for (const game of ["pong", "breakout"]) {
+  // Live play, for this build alone.
+  for (const game of other ? [] : ["pong", "breakout"]) {
     const page = await openPlayground(browser, server.base, `#game=${game}`);
     await page.evaluate(() => {
       for (const d of document.querySelectorAll("details.panel")) d.open = true;
@@ -101,4 +156,5 @@ try {
 } finally {
   await browser.close();
   server.close();
+  other?.close();
 }

@@ -10,14 +10,14 @@ import { chromium } from "playwright-core";
 export const WEB = fileURLToPath(new URL("../../web/", import.meta.url));
 const TYPES = { ".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".wasm": "application/wasm" };
 
-/** Serves web/ statically; resolves to { base, close }. */
-export async function serveWeb() {
+/** Serves `root` (web/) statically; resolves to { base, close }. */
+export async function serveWeb(root = WEB) {
   const server = createServer(async (req, res) => {
     const requested = normalize(decodeURIComponent(new URL(req.url, "http://x").pathname)).replace(/^\/+/, "");
     const path = requested === "" || requested === "." ? "index.html" : requested;
     try {
       if (path.startsWith("..")) throw new Error("outside web/");
-      const body = await readFile(join(WEB, path));
+      const body = await readFile(join(root, path));
       res.writeHead(200, { "content-type": TYPES[extname(path)] ?? "application/octet-stream" });
       res.end(body);
     } catch {
