@@ -259,8 +259,23 @@ impl Circuit {
         grad_inputs: &mut [f64],
     ) -> Result<(), CircuitError> {
         self.check_backward(theta, inputs, batch, grad_out, grad_theta, grad_inputs)?;
-        let forward = |t: &[f64], x: &[f64], out: &mut [f64]| self.forward(ws, t, x, batch, out);
-        parameter_shift_vjp(self.qubits, self.num_inputs(), theta, inputs, batch, grad_out, grad_theta, grad_inputs, forward)
+        // `ws` is the first thread's workspace; each other thread gets one of its own.
+        let mut workspaces = vec![std::mem::take(ws)];
+        let forward = |_, t: &[f64], x: &[f64], out: &mut [f64], ws: &mut Workspace| self.forward(ws, t, x, batch, out);
+        let vjp = parameter_shift_vjp(
+            self.qubits,
+            self.num_inputs(),
+            theta,
+            inputs,
+            batch,
+            grad_out,
+            grad_theta,
+            grad_inputs,
+            &mut workspaces,
+            forward,
+        );
+        *ws = workspaces.swap_remove(0);
+        vjp
     }
 
     /// Expectations and both full Jacobians of one sample, by the adjoint method.
@@ -457,12 +472,15 @@ fn check_values(what: &'static str, values: &[f64], expected: usize) -> Result<(
 }
 
 /// The vector-Jacobian product by the two-term parameter-shift rule, the circuit read by
-/// `forward(theta, inputs, out)` (exactly, under noise or from shots): every angle is shifted by
-/// +-pi/2 and the batch run again. Each input drives one gate of its own sample only, so input k
-/// of every sample is shifted at once, two batched runs for all samples' derivatives for k.
+/// `forward(shift, theta, inputs, out, scratch)` (exactly, under noise or from shots): every angle is
+/// shifted by +-pi/2 and the batch run again. Each input drives one gate of its own sample only, so
+/// input k of every sample is shifted at once, two batched runs for all samples' derivatives for k.
+/// The shifted runs are independent, so they are spread over the cores ([`crate::parallel`]), each
+/// with a `scratch` of its thread's; `shift` numbers them (+ then - for each angle, theta first), so
+/// that a run can take what is its own (its shots' seed) whichever thread runs it.
 /// The caller has checked the lengths.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn parameter_shift_vjp<E>(
+pub(crate) fn parameter_shift_vjp<E: Send, S: Default + Send>(
     qubits: usize,
     num_inputs: usize,
     theta: &[f64],
@@ -471,34 +489,35 @@ pub(crate) fn parameter_shift_vjp<E>(
     grad_out: &[f64],
     grad_theta: &mut [f64],
     grad_inputs: &mut [f64],
-    mut forward: impl FnMut(&[f64], &[f64], &mut [f64]) -> Result<(), E>,
+    scratch: &mut Vec<S>,
+    forward: impl Fn(usize, &[f64], &[f64], &mut [f64], &mut S) -> Result<(), E> + Sync,
 ) -> Result<(), E> {
-    let (n, nl) = (qubits, num_inputs);
-    let (mut plus, mut minus) = (vec![0.0; batch * n], vec![0.0; batch * n]);
-    // Sample s's share of the product: sum_i g_si (plus_si - minus_si) / 2.
-    let weighted = |plus: &[f64], minus: &[f64], s: usize| -> f64 {
+    let (n, nl, angles) = (qubits, num_inputs, theta.len() + num_inputs);
+    let mut outputs = vec![0.0; 2 * angles * batch * n];
+    let mut results: Vec<Result<(), E>> = (0..2 * angles).map(|_| Ok(())).collect();
+    let runs = outputs.chunks_mut(batch * n).zip(results.iter_mut()).enumerate();
+    crate::parallel::for_each(runs, scratch, |(shift, (out, result)), scratch| {
+        let (angle, by) = (shift / 2, if shift % 2 == 0 { FRAC_PI_2 } else { -FRAC_PI_2 });
+        let (mut theta, mut inputs) = (theta.to_vec(), inputs.to_vec());
+        if angle < theta.len() {
+            theta[angle] += by;
+        } else {
+            inputs.iter_mut().skip(angle - theta.len()).step_by(nl).for_each(|x| *x += by);
+        }
+        *result = forward(shift, &theta, &inputs, out, scratch);
+    });
+    results.into_iter().collect::<Result<(), E>>()?;
+    // Sample s's share of angle a's product: sum_i g_si (plus_si - minus_si) / 2.
+    let weighted = |angle: usize, s: usize| -> f64 {
+        let (plus, minus) = outputs[2 * angle * batch * n..].split_at(batch * n);
         (0..n).map(|i| grad_out[s * n + i] * (plus[s * n + i] - minus[s * n + i]) / 2.0).sum()
     };
-    let mut shifted = theta.to_vec();
-    for j in 0..theta.len() {
-        shifted[j] = theta[j] + FRAC_PI_2;
-        forward(&shifted, inputs, &mut plus)?;
-        shifted[j] = theta[j] - FRAC_PI_2;
-        forward(&shifted, inputs, &mut minus)?;
-        shifted[j] = theta[j];
-        grad_theta[j] = (0..batch).map(|s| weighted(&plus, &minus, s)).sum();
+    for (j, g) in grad_theta.iter_mut().enumerate() {
+        *g = (0..batch).map(|s| weighted(j, s)).sum();
     }
-    let mut shifted = inputs.to_vec();
     for k in 0..nl {
-        for (sign, out) in [(1.0, &mut plus), (-1.0, &mut minus)] {
-            for s in 0..batch {
-                shifted[s * nl + k] = inputs[s * nl + k] + sign * FRAC_PI_2;
-            }
-            forward(theta, &shifted, out)?;
-        }
         for s in 0..batch {
-            shifted[s * nl + k] = inputs[s * nl + k];
-            grad_inputs[s * nl + k] = weighted(&plus, &minus, s);
+            grad_inputs[s * nl + k] = weighted(theta.len() + k, s);
         }
     }
     Ok(())

@@ -407,8 +407,13 @@ impl Measurement {
     ) -> Result<(), NoiseError> {
         circuit.check_backward(theta, inputs, batch, grad_out, grad_theta, grad_inputs)?;
         let (n, nl) = (circuit.qubits(), circuit.num_inputs());
-        let forward = |t: &[f64], x: &[f64], out: &mut [f64]| self.forward(circuit, t, x, batch, rng, out);
-        parameter_shift_vjp(n, nl, theta, inputs, batch, grad_out, grad_theta, grad_inputs, forward)
+        // Each shifted circuit draws its shots from a generator of its own, seeded from `rng` in the
+        // circuits' order, so the estimates do not depend on which thread runs which circuit.
+        let seeds: Vec<u64> = (0..2 * (theta.len() + nl)).map(|_| rng.next_u64()).collect();
+        let forward = |shift: usize, t: &[f64], x: &[f64], out: &mut [f64], _: &mut ()| {
+            self.forward(circuit, t, x, batch, &mut Rng::seed(seeds[shift]), out)
+        };
+        parameter_shift_vjp(n, nl, theta, inputs, batch, grad_out, grad_theta, grad_inputs, &mut Vec::new(), forward)
     }
 }
 
