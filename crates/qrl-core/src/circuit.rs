@@ -493,6 +493,10 @@ pub(crate) fn parameter_shift_vjp<E: Send, S: Default + Send>(
     forward: impl Fn(usize, &[f64], &[f64], &mut [f64], &mut S) -> Result<(), E> + Sync,
 ) -> Result<(), E> {
     let (n, nl, angles) = (qubits, num_inputs, theta.len() + num_inputs);
+    if batch == 0 {
+        grad_theta.fill(0.0); // a sum over no samples
+        return Ok(());
+    }
     let mut outputs = vec![0.0; 2 * angles * batch * n];
     let mut results: Vec<Result<(), E>> = (0..2 * angles).map(|_| Ok(())).collect();
     let runs = outputs.chunks_mut(batch * n).zip(results.iter_mut()).enumerate();
