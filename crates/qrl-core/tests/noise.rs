@@ -5,6 +5,7 @@ use qrl_core::circuit::{Circuit, Workspace};
 use qrl_core::noise::{self, DensityMatrix, Measurement, Noise, NoiseError};
 use qrl_core::rng::Rng;
 use serde::Deserialize;
+use std::process::Command;
 
 #[derive(Deserialize)]
 struct NoisyCase {
@@ -252,4 +253,46 @@ fn the_density_matrix_adjoint_equals_parameter_shift_with_every_channel() {
         assert!(max_abs_diff(&gx_adj, &gx_ps) < 1e-12, "{noise:?}: d/d x {:e}", max_abs_diff(&gx_adj, &gx_ps));
         assert!(gt_adj.iter().any(|g| g.abs() > 1e-3), "a real gradient");
     }
+}
+
+const THREADS_CHILD: &str = "QRL_SHOT_GRADIENT_CHILD";
+
+/// The parameter-shift gradient under shots spreads its shifted circuits over the cores; each
+/// draws its shots from a seed of its own, so the gradient is the same on one thread and on two.
+/// The thread count is read once per process (`QRL_THREADS`), so each count runs in a child.
+#[test]
+fn the_gradient_under_shots_is_the_same_on_one_thread_and_on_two() {
+    if std::env::var_os(THREADS_CHILD).is_some() {
+        // A batch large enough that both threads take shifted circuits.
+        let (circuit, batch) = (Circuit::new(4, 2).unwrap(), 64);
+        let mut rng = Rng::seed(4);
+        let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.range(-3.0, 3.0)).collect();
+        let inputs: Vec<f64> = (0..batch * circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
+        let grad_out: Vec<f64> = (0..batch * circuit.qubits()).map(|_| rng.normal()).collect();
+        let noise = Noise { depolarizing: 0.01, readout: 0.02, ..Noise::default() };
+        let (mut gt, mut gx) = (vec![0.0; theta.len()], vec![0.0; inputs.len()]);
+        let shots = Measurement { noise, shots: Some(100) };
+        shots.backward(&circuit, &theta, &inputs, batch, &grad_out, &mut Rng::seed(7), &mut gt, &mut gx).unwrap();
+        let bits: Vec<String> = gt.iter().chain(&gx).map(|g| format!("{:016x}", g.to_bits())).collect();
+        println!("gradient {}", bits.join(" "));
+        return;
+    }
+    let exe = std::env::current_exe().unwrap();
+    let name = "the_gradient_under_shots_is_the_same_on_one_thread_and_on_two";
+    let gradient_on = |threads: &str| {
+        let out = Command::new(&exe)
+            .args(["--exact", name, "--nocapture", "--test-threads", "1"])
+            .env(THREADS_CHILD, "1")
+            .env("QRL_THREADS", threads)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "the child on {threads} thread(s) failed: {}", String::from_utf8_lossy(&out.stderr));
+        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+        // libtest prints the test's name on the same line, before what the test prints.
+        let line = stdout.lines().find_map(|l| l.split_once("gradient ")).map(|(_, bits)| bits.to_owned());
+        line.unwrap_or_else(|| panic!("no gradient printed: {stdout}"))
+    };
+    let one = gradient_on("1");
+    assert!(one.split(' ').any(|bits| u64::from_str_radix(bits, 16).unwrap() != 0), "a real gradient");
+    assert_eq!(one, gradient_on("2"));
 }
