@@ -16,8 +16,8 @@ pub fn interleave(frames: [&[u8]; STACK], out: &mut [u8]) {
     debug_assert_eq!(out.len(), a.len() * STACK);
     // One pixel's four bytes at a time: a single pass over `out` the compiler vectorises (the
     // replay memory builds 128 of these per update).
-    for ((((pixel, &a), &b), &c), &d) in out.chunks_exact_mut(STACK).zip(a).zip(b).zip(c).zip(d) {
-        pixel.copy_from_slice(&[a, b, c, d]);
+    for ((((pixel, &a), &b), &c), &d) in out.as_chunks_mut::<STACK>().0.iter_mut().zip(a).zip(b).zip(c).zip(d) {
+        *pixel = [a, b, c, d];
     }
 }
 

@@ -55,6 +55,17 @@ pub fn gray(index: u8) -> u8 {
     NTSC[(index >> 1) as usize].1
 }
 
+/// [`gray`] of every byte, for the per-pixel loop.
+const GRAY: [u8; 256] = {
+    let mut table = [0u8; 256];
+    let mut i = 0;
+    while i < 256 {
+        table[i] = NTSC[i >> 1].1;
+        i += 1;
+    }
+    table
+};
+
 /// The colour of a palette index as `[r, g, b]`.
 pub fn rgb(index: u8) -> [u8; 3] {
     let c = NTSC[(index >> 1) as usize].0;
@@ -95,6 +106,9 @@ fn area_table(src_size: usize, dst_size: usize) -> Vec<AreaWeight> {
 /// Area resize of a grey 210x160 screen to 84x84, bit-identical to `cv2.resize(.., INTER_AREA)`.
 #[derive(Debug, Clone)]
 pub struct AreaResize {
+    /// The x table's entries of each output column, as (first, end) into `x_table`: OpenCV adds a
+    /// column's entries in table order from zero, which a sum per column does too.
+    x_spans: Vec<(usize, usize)>,
     x_table: Vec<AreaWeight>,
     y_table: Vec<AreaWeight>,
     row: Vec<f32>,
@@ -103,12 +117,14 @@ pub struct AreaResize {
 
 impl Default for AreaResize {
     fn default() -> Self {
-        Self {
-            x_table: area_table(SCREEN_WIDTH, FRAME_SIDE),
-            y_table: area_table(SCREEN_HEIGHT, FRAME_SIDE),
-            row: vec![0.0; FRAME_SIDE],
-            sum: vec![0.0; FRAME_SIDE],
-        }
+        let x_table = area_table(SCREEN_WIDTH, FRAME_SIDE);
+        let x_spans = (0..FRAME_SIDE)
+            .map(|dx| {
+                let first = x_table.partition_point(|e| e.dst < dx);
+                (first, x_table.partition_point(|e| e.dst <= dx))
+            })
+            .collect();
+        Self { x_spans, x_table, y_table: area_table(SCREEN_HEIGHT, FRAME_SIDE), row: vec![0.0; FRAME_SIDE], sum: vec![0.0; FRAME_SIDE] }
     }
 }
 
@@ -122,12 +138,16 @@ impl AreaResize {
             }
         };
         let mut current = self.y_table[0].dst;
+        // A source row on the border of two output rows is in the y table twice, one after the other.
+        let mut row_of = usize::MAX;
         self.sum.fill(0.0);
         for &AreaWeight { dst: dy, src: sy, weight: beta } in &self.y_table {
-            self.row.fill(0.0);
-            let line = &src[sy * SCREEN_WIDTH..(sy + 1) * SCREEN_WIDTH];
-            for &AreaWeight { dst: dx, src: sx, weight: alpha } in &self.x_table {
-                self.row[dx] += line[sx] as f32 * alpha;
+            if sy != row_of {
+                let line = &src[sy * SCREEN_WIDTH..(sy + 1) * SCREEN_WIDTH];
+                for (r, &(first, end)) in self.row.iter_mut().zip(&self.x_spans) {
+                    *r = self.x_table[first..end].iter().fold(0.0, |acc, e| acc + line[e.src] as f32 * e.weight);
+                }
+                row_of = sy;
             }
             if dy != current {
                 emit(&self.sum, out, current);
@@ -160,7 +180,7 @@ impl FramePreprocessor {
         assert_eq!(previous.len(), SCREEN_LEN);
         assert_eq!(last.len(), SCREEN_LEN);
         self.pooled.clear();
-        self.pooled.extend(previous.iter().zip(last).map(|(&a, &b)| gray(a).max(gray(b))));
+        self.pooled.extend(previous.iter().zip(last).map(|(&a, &b)| GRAY[a as usize].max(GRAY[b as usize])));
         self.resize.resize(&self.pooled, out);
     }
 
