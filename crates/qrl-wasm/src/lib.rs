@@ -36,12 +36,13 @@ pub fn draw_observation(observation: &[u8], canvases: Vec<CanvasRenderingContext
             canvases.len()
         )));
     }
-    let mut rgba = vec![255u8; FRAME_LEN * 4];
+    let mut rgba = vec![[0u8; 4]; FRAME_LEN];
     for (k, canvas) in canvases.iter().enumerate() {
-        for (pixel, stacked) in rgba.chunks_exact_mut(4).zip(observation.chunks_exact(STACK)) {
-            pixel[..3].fill(stacked[k]);
+        for (pixel, stacked) in rgba.iter_mut().zip(observation.as_chunks::<STACK>().0) {
+            let grey = stacked[k];
+            *pixel = [grey, grey, grey, 255];
         }
-        put_pixels(canvas, &rgba, FRAME_SIDE, FRAME_SIDE)?;
+        put_pixels(canvas, rgba.as_flattened(), FRAME_SIDE, FRAME_SIDE)?;
     }
     Ok(())
 }
@@ -61,7 +62,11 @@ fn screen_rgba(screen: &[u8]) -> Vec<u8> {
         let [r, g, b] = rgb(index as u8);
         [r, g, b, 255]
     });
-    screen.iter().flat_map(|&index| palette[index as usize]).collect()
+    let mut rgba = vec![0u8; screen.len() * 4];
+    for (pixel, &index) in rgba.as_chunks_mut::<4>().0.iter_mut().zip(screen) {
+        *pixel = palette[index as usize];
+    }
+    rgba
 }
 
 /// Puts RGBA pixels into a canvas at its top left.
@@ -69,6 +74,14 @@ fn put_pixels(canvas: &CanvasRenderingContext2d, rgba: &[u8], width: usize, heig
     let js_error = |e: JsValue| JsError::new(&format!("drawing into the canvas: {e:?}"));
     let image = ImageData::new_with_u8_clamped_array_and_sh(Clamped(rgba), width as u32, height as u32).map_err(js_error)?;
     canvas.put_image_data(&image, 0.0, 0.0).map_err(js_error)
+}
+
+/// A copy of `values` as a Float32Array. Chromium copies a wasm memory view into a new array
+/// element by element (0.15 ms for a frame's conv maps) but `set` copies it as one block.
+fn float32_array(values: &[f32]) -> js_sys::Float32Array {
+    let array = js_sys::Float32Array::new_with_length(values.len() as u32);
+    array.copy_from(values);
+    array
 }
 
 fn to_js<T: serde::Serialize>(value: &T) -> Result<JsValue, JsError> {
@@ -247,21 +260,29 @@ impl Model {
         let maps = js_sys::Array::new();
         for layer in self.net.conv_activations() {
             let values = layer.sample(0);
-            let max = values.iter().fold(0.0f32, |m, &v| m.max(v));
-            let active = values.iter().filter(|&&v| v > 0.0).count() as f64 / values.len() as f64;
+            // Comparisons rather than `f32::max`, which wasm runs as a call to `fmaxf` (its NaN
+            // rule is not wasm's): the values are after a ReLU, never NaN.
             let mut channel_max = vec![0.0f32; layer.channels];
+            let mut above_zero = 0usize;
             for pixel in values.chunks_exact(layer.channels) {
-                channel_max.iter_mut().zip(pixel).for_each(|(m, &v)| *m = m.max(v));
+                for (m, &v) in channel_max.iter_mut().zip(pixel) {
+                    above_zero += usize::from(v > 0.0);
+                    if v > *m {
+                        *m = v;
+                    }
+                }
             }
+            let max = channel_max.iter().fold(0.0f32, |m, &v| if v > m { v } else { m });
+            let active = above_zero as f64 / values.len() as f64;
             let map = js_sys::Object::new();
             set(&map, "name", layer.name.into())?;
             set(&map, "height", layer.height.into())?;
             set(&map, "width", layer.width.into())?;
             set(&map, "channels", layer.channels.into())?;
-            set(&map, "values", js_sys::Float32Array::from(values).into())?;
+            set(&map, "values", float32_array(values).into())?;
             set(&map, "max", max.into())?;
             set(&map, "active", active.into())?;
-            set(&map, "channel_max", js_sys::Float32Array::from(&channel_max[..]).into())?;
+            set(&map, "channel_max", float32_array(&channel_max).into())?;
             maps.push(&map);
         }
         Ok(maps)
