@@ -2,7 +2,8 @@
 // Chromium, one step per animation frame as playback does, timing the page's own `show` (raw
 // screen, preprocessing, the forward pass, every panel); and live play at real time with every
 // panel open, as the share of one core its two threads compute (the emulator worker's steps and the
-// page's frames, as each times itself). Prints JSON lines like `train bench`.
+// page's frames, as each times itself); and the forward pass alone, back to back and once a frame.
+// Prints JSON lines like `train bench`.
 // Run with nothing else busy: `node tests/e2e/bench.mjs` (after scripts/build-web); with
 // `--profile` it also prints where the time goes (the functions with the most self time). With
 // `--vs DIR/web` (another checkout's built page) it replays both in turn, 30 frames at a time, and
@@ -50,6 +51,33 @@ function replayFrames(page, frames, from) {
       return times;
     },
     [frames, from],
+  );
+}
+
+// The bundled model's forward pass alone in the page, run back to back and run once per animation
+// frame as the replay runs it: on a virtual machine the second can take twice the first, the
+// processor slowing down between frames, which no change to the page's code moves.
+function forwardTimes(page, game, runs) {
+  return page.evaluate(
+    async ([game, runs]) => {
+      const { Model } = await import("./pkg/qrl_wasm.js");
+      const model = Model.fromCheckpoint(new Uint8Array(await (await fetch(`assets/${game}.safetensors`)).arrayBuffer()));
+      const observation = Uint8Array.from({ length: 84 * 84 * 4 }, (_, i) => (i * 7) % 256);
+      const timed = () => {
+        const t0 = performance.now();
+        model.forward(observation);
+        return performance.now() - t0;
+      };
+      const [loop, perFrame] = [[], []];
+      for (let i = 0; i < runs; i++) loop.push(timed());
+      for (let i = 0; i < runs; i++) {
+        await new Promise(requestAnimationFrame);
+        perFrame.push(timed());
+      }
+      model.free();
+      return { loop, perFrame };
+    },
+    [game, runs],
   );
 }
 
@@ -117,6 +145,17 @@ try {
     }
     const ms = await replayFrames(page, FRAMES, 0);
     console.log(frameLine(game, ms.slice(20)));
+    const forward = await forwardTimes(page, game, FRAMES);
+    const mean = (values) => +(values.reduce((s, v) => s + v, 0) / values.length).toFixed(3);
+    console.log(
+      JSON.stringify({
+        name: "page_forward",
+        game,
+        runs: FRAMES,
+        back_to_back_mean_ms: mean(forward.loop),
+        once_a_frame_mean_ms: mean(forward.perFrame),
+      }),
+    );
     if (cdp) {
       const { profile } = await cdp.send("Profiler.stop");
       for (const entry of selfTimes(profile)) console.log(JSON.stringify({ name: "page_profile", game, ...entry }));
