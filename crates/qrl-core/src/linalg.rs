@@ -284,9 +284,13 @@ pub mod simd {
 
     /// Register tiles, by output width: (vectors of columns, rows). AVX-512 has 32 registers, of
     /// which up to 28 accumulate; AVX2 has 16, of which 12 do; the rest hold a row of `b` and a
-    /// broadcast of `a`. The browser compiles WebAssembly's vectors to the same 16 registers.
+    /// broadcast of `a`. The browser compiles WebAssembly's vectors to the same 16 registers but
+    /// keeps some for itself: there a tile of 8 accumulators runs the forward pass in 0.63–0.68 ms
+    /// against 0.83–0.94 for AVX2's 12 (`node tests/e2e/forward.mjs`, V8 in Node and in Chromium).
     fn tile_shape(n: usize) -> (usize, usize) {
-        if cfg!(not(target_feature = "avx512f")) {
+        if cfg!(target_arch = "wasm32") {
+            (2, 4)
+        } else if cfg!(not(target_feature = "avx512f")) {
             (2, 6)
         } else if n.is_multiple_of(64) {
             (4, 7)
