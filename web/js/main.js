@@ -61,7 +61,7 @@ function analyse(observation) {
   const { model } = shown;
   if (isOpen("frames")) drawObservation(observation);
   const a = model.analyze(observation);
-  if (isOpen("conv")) drawConvMaps(model.convMaps());
+  if (isOpen("conv")) drawConvMaps(model);
   if (isOpen("qubits")) drawBloch(a.bloch);
   if (isOpen("circuit")) shown.showAngles?.(model.theta(), a.latent);
   if (isOpen("latent")) drawLatent(a.latent, shown.latentBoxes, shown.latentExtent);

@@ -6,15 +6,17 @@
 
 #![forbid(unsafe_code)]
 
+mod draw;
 mod live;
+pub use draw::{draw_observation, draw_screen};
 pub use live::{identify_rom, Explorer, LiveGame};
 
+use draw::{ConvGrids, ConvSummary};
 use qrl_core::dqn::{Batch, DqnConfig, Learner};
-use qrl_core::model::QNetwork;
+use qrl_core::model::{ConvActivations, QNetwork};
 use qrl_core::noise::{DensityMatrix, Measurement, Noise};
-use qrl_core::observation::{FRAME_LEN, FRAME_SIDE, OBS_LEN, STACK};
+use qrl_core::observation::OBS_LEN;
 use qrl_core::optim::LearningRates;
-use qrl_core::preprocess::{rgb, SCREEN_HEIGHT, SCREEN_LEN, SCREEN_WIDTH};
 use qrl_core::recording::{FrameCache, Recording};
 use qrl_core::replay::ReplayMemory;
 use qrl_core::rng::Rng;
@@ -22,59 +24,7 @@ use qrl_core::stats::BoxStats;
 use qrl_core::{checkpoint, circuit, diagram};
 use serde::{Deserialize, Serialize};
 use wasm_bindgen::prelude::*;
-use wasm_bindgen::Clamped;
-use web_sys::{CanvasRenderingContext2d, ImageData};
-
-/// Draws an observation (`84 * 84 * 4` bytes, as [`Replay::observation`] gives it) into four
-/// canvases of 84x84, oldest frame first, in grey.
-#[wasm_bindgen(js_name = drawObservation)]
-pub fn draw_observation(observation: &[u8], canvases: Vec<CanvasRenderingContext2d>) -> Result<(), JsError> {
-    if observation.len() != OBS_LEN || canvases.len() != STACK {
-        return Err(JsError::new(&format!(
-            "an observation is {OBS_LEN} bytes drawn into {STACK} canvases, got {} bytes and {} canvases",
-            observation.len(),
-            canvases.len()
-        )));
-    }
-    let mut rgba = vec![[0u8; 4]; FRAME_LEN];
-    for (k, canvas) in canvases.iter().enumerate() {
-        for (pixel, stacked) in rgba.iter_mut().zip(observation.as_chunks::<STACK>().0) {
-            let grey = stacked[k];
-            *pixel = [grey, grey, grey, 255];
-        }
-        put_pixels(canvas, rgba.as_flattened(), FRAME_SIDE, FRAME_SIDE)?;
-    }
-    Ok(())
-}
-
-/// Draws a screen of 210x160 palette indices (a live game's) into a canvas of 160x210.
-#[wasm_bindgen(js_name = drawScreen)]
-pub fn draw_screen(screen: &[u8], canvas: &CanvasRenderingContext2d) -> Result<(), JsError> {
-    if screen.len() != SCREEN_LEN {
-        return Err(JsError::new(&format!("a screen is {SCREEN_LEN} palette indices, got {}", screen.len())));
-    }
-    put_pixels(canvas, &screen_rgba(screen), SCREEN_WIDTH, SCREEN_HEIGHT)
-}
-
-/// A screen's palette indices as RGBA pixels.
-fn screen_rgba(screen: &[u8]) -> Vec<u8> {
-    let palette: [[u8; 4]; 256] = std::array::from_fn(|index| {
-        let [r, g, b] = rgb(index as u8);
-        [r, g, b, 255]
-    });
-    let mut rgba = vec![0u8; screen.len() * 4];
-    for (pixel, &index) in rgba.as_chunks_mut::<4>().0.iter_mut().zip(screen) {
-        *pixel = palette[index as usize];
-    }
-    rgba
-}
-
-/// Puts RGBA pixels into a canvas at its top left.
-fn put_pixels(canvas: &CanvasRenderingContext2d, rgba: &[u8], width: usize, height: usize) -> Result<(), JsError> {
-    let js_error = |e: JsValue| JsError::new(&format!("drawing into the canvas: {e:?}"));
-    let image = ImageData::new_with_u8_clamped_array_and_sh(Clamped(rgba), width as u32, height as u32).map_err(js_error)?;
-    canvas.put_image_data(&image, 0.0, 0.0).map_err(js_error)
-}
+use web_sys::CanvasRenderingContext2d;
 
 /// A copy of `values` as a Float32Array. Chromium copies a wasm memory view into a new array
 /// element by element (0.15 ms for a frame's conv maps) but `set` copies it as one block.
@@ -187,6 +137,7 @@ impl Circuit {
 pub struct Model {
     net: QNetwork,
     info: checkpoint::CheckpointInfo,
+    conv_grids: ConvGrids,
 }
 
 #[wasm_bindgen]
@@ -195,7 +146,7 @@ impl Model {
     #[wasm_bindgen(js_name = fromCheckpoint)]
     pub fn from_checkpoint(bytes: &[u8]) -> Result<Model, JsError> {
         let (net, info) = checkpoint::load(bytes)?;
-        Ok(Model { net, info })
+        Ok(Model { net, info, conv_grids: ConvGrids::default() })
     }
 
     /// `{model: {kind, qubits, layers, actions, ...}, game, preprocessing, step, seed}`.
@@ -251,6 +202,34 @@ impl Model {
     /// `channel_max` a Float32Array of each map's largest value.
     #[wasm_bindgen(js_name = convMaps)]
     pub fn conv_maps(&self) -> Result<js_sys::Array, JsError> {
+        self.conv_objects(|_, layer, _| Ok(Some(float32_array(layer.sample(0)))))
+    }
+
+    /// Draws each conv layer's maps of the last forward pass into its canvas (conv1, conv2, conv3
+    /// in order) as a grid of `columns` tiles a row, and returns what [`Model::conv_maps`] does
+    /// but the values, which stay in wasm.
+    #[wasm_bindgen(js_name = drawConvMaps)]
+    pub fn draw_conv_maps(&mut self, canvases: Vec<CanvasRenderingContext2d>, columns: usize) -> Result<js_sys::Array, JsError> {
+        let layers = self.net.conv_activations().len();
+        if canvases.len() != layers || columns == 0 {
+            return Err(JsError::new(&format!(
+                "the conv maps are drawn into {layers} canvases of at least one tile a row, got {} canvases of {columns}",
+                canvases.len()
+            )));
+        }
+        let mut grids = std::mem::take(&mut self.conv_grids);
+        let maps =
+            self.conv_objects(|index, layer, summary| grids.draw(index, layer, summary.max, columns, &canvases[index]).map(|()| None));
+        self.conv_grids = grids;
+        maps
+    }
+
+    /// Each conv layer's `{name, height, width, channels, max, active, channel_max}`, with
+    /// `values` if `values` gives them.
+    fn conv_objects(
+        &self,
+        mut values: impl FnMut(usize, &ConvActivations, &ConvSummary) -> Result<Option<js_sys::Float32Array>, JsError>,
+    ) -> Result<js_sys::Array, JsError> {
         if self.net.batch() == 0 {
             return Err(JsError::new("no forward pass yet: call analyze or forward first"));
         }
@@ -258,31 +237,19 @@ impl Model {
             js_sys::Reflect::set(object, &key.into(), &value).map_err(|_| JsError::new("cannot build the conv maps object"))
         };
         let maps = js_sys::Array::new();
-        for layer in self.net.conv_activations() {
-            let values = layer.sample(0);
-            // Comparisons rather than `f32::max`, which wasm runs as a call to `fmaxf` (its NaN
-            // rule is not wasm's): the values are after a ReLU, never NaN.
-            let mut channel_max = vec![0.0f32; layer.channels];
-            let mut above_zero = 0usize;
-            for pixel in values.chunks_exact(layer.channels) {
-                for (m, &v) in channel_max.iter_mut().zip(pixel) {
-                    above_zero += usize::from(v > 0.0);
-                    if v > *m {
-                        *m = v;
-                    }
-                }
-            }
-            let max = channel_max.iter().fold(0.0f32, |m, &v| if v > m { v } else { m });
-            let active = above_zero as f64 / values.len() as f64;
+        for (index, layer) in self.net.conv_activations().into_iter().enumerate() {
+            let summary = ConvSummary::of(&layer);
             let map = js_sys::Object::new();
             set(&map, "name", layer.name.into())?;
             set(&map, "height", layer.height.into())?;
             set(&map, "width", layer.width.into())?;
             set(&map, "channels", layer.channels.into())?;
-            set(&map, "values", float32_array(values).into())?;
-            set(&map, "max", max.into())?;
-            set(&map, "active", active.into())?;
-            set(&map, "channel_max", float32_array(&channel_max).into())?;
+            if let Some(array) = values(index, &layer, &summary)? {
+                set(&map, "values", array.into())?;
+            }
+            set(&map, "max", summary.max.into())?;
+            set(&map, "active", summary.active.into())?;
+            set(&map, "channel_max", float32_array(&summary.channel_max).into())?;
             maps.push(&map);
         }
         Ok(maps)
@@ -508,7 +475,7 @@ impl Replay {
     /// Frame `frame` as 210x160 RGBA pixels.
     #[wasm_bindgen(js_name = screenRgba)]
     pub fn screen_rgba(&self, frame: usize) -> Result<Vec<u8>, JsError> {
-        Ok(screen_rgba(&self.screen(frame)?))
+        Ok(draw::screen_rgba(&self.screen(frame)?))
     }
 
     /// Draws frame `frame` into a canvas of 160x210: the pixels go from wasm memory into the

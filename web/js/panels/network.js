@@ -1,51 +1,27 @@
 // The network's panels: each conv layer's feature maps and the Q-values of the actions.
 import { $, ACTION_COLOURS } from "../dom.js";
 
-// Each layer's maps as a grid of tiles, 8 to a row, one pixel apart.
-const convViews = new Map(
-  [...document.querySelectorAll("canvas.conv")].map((c) => [c.dataset.layer, { canvas: c, ctx: c.getContext("2d"), image: null }]),
-);
+// Each layer's maps as a grid of tiles, 8 to a row, one pixel apart, drawn by wasm.
+const convViews = [...document.querySelectorAll("canvas.conv")].map((canvas) => ({ canvas, ctx: canvas.getContext("2d") }));
 const CONV_COLUMNS = 8;
-const CONV_GAP = [216, 221, 230]; // the colour between tiles
 
-export function drawConvMaps(maps) {
-  for (const { name, height, width, channels, values, max, active, channel_max } of maps) {
-    const view = convViews.get(name);
-    if (!view) continue;
+export function drawConvMaps(model) {
+  const maps = model.drawConvMaps(
+    convViews.map((v) => v.ctx),
+    CONV_COLUMNS,
+  );
+  maps.forEach(({ name, height, width, channels, max, active, channel_max }, i) => {
+    const view = convViews[i];
     Object.assign(view, { name, height, width, channels, channelMax: channel_max });
-    const rows = Math.ceil(channels / CONV_COLUMNS);
-    const [w, h] = [CONV_COLUMNS * (width + 1) - 1, rows * (height + 1) - 1];
-    if (view.image?.width !== w || view.image?.height !== h) {
-      view.canvas.width = w;
-      view.canvas.height = h;
-      view.image = new ImageData(w, h);
-      const data = view.image.data;
-      for (let p = 0; p < w * h; p++) data.set([...CONV_GAP, 255], 4 * p);
-    }
-    const data = view.image.data;
-    // The square root lifts the many weak values out of the black that a few strong ones would leave them in.
-    const scale = max > 0 ? 1 / max : 0;
-    for (let c = 0; c < channels; c++) {
-      const left = (c % CONV_COLUMNS) * (width + 1);
-      const top = Math.floor(c / CONV_COLUMNS) * (height + 1);
-      for (let y = 0; y < height; y++) {
-        for (let x = 0; x < width; x++) {
-          const v = 255 * Math.sqrt(values[(y * width + x) * channels + c] * scale);
-          const p = 4 * ((top + y) * w + left + x);
-          data[p] = data[p + 1] = data[p + 2] = v;
-        }
-      }
-    }
-    view.ctx.putImageData(view.image, 0, 0);
     const caption = `${name}: ${channels} maps of ${height}×${width} · ${(100 * active).toFixed(0)}% above zero · largest ${max.toPrecision(3)}`;
     const figcaption = view.canvas.nextElementSibling;
     if (figcaption.textContent !== caption) figcaption.textContent = caption;
-  }
+  });
 }
 
 // Pointing at a tile names its map and its largest value on this frame.
 export function bindConvHover() {
-  for (const view of convViews.values()) {
+  for (const view of convViews) {
     view.canvas.addEventListener("mousemove", (e) => {
       if (!view.channelMax) return;
       const rect = view.canvas.getBoundingClientRect();
