@@ -21,7 +21,8 @@
 //! Shots are joint: each shot measures every qubit at once, an outcome drawn from the diagonal of
 //! rho, its bits flipped by readout error one by one; ⟨Z_i⟩ is the mean of (-1)^bit_i over the
 //! shots. That is what hardware returns, and it keeps the correlations between the qubits'
-//! estimates that sampling each qubit's marginal alone would lose.
+//! estimates that sampling each qubit's marginal alone would lose. As ⟨Z_i⟩ needs only how many
+//! of qubit i's bits read 1, the flips are drawn as counts, by geometric gaps between them.
 
 use crate::circuit::{
     for_each_pair, negate_where, parameter_shift_vjp, rotate, z_weight, Angle, Axis, Circuit, CircuitError, Gate, Jacobians,
@@ -283,6 +284,7 @@ impl DensityMatrix {
         }
         let n = self.qubits;
         let mut out = vec![0.0; self.batch * n];
+        let mut counts = vec![0usize; 1 << n];
         for s in 0..self.batch {
             let mut cumulative = self.probabilities(s);
             let mut total = 0.0;
@@ -290,18 +292,44 @@ impl DensityMatrix {
                 total += *p;
                 *p = total;
             }
+            counts.fill(0);
             for _ in 0..shots {
                 let u = rng.uniform() * total;
-                let outcome = cumulative.partition_point(|&c| c <= u).min(cumulative.len() - 1);
-                for i in 0..n {
-                    let flipped = readout > 0.0 && rng.uniform() < readout;
-                    let bit = (outcome >> i & 1 == 1) != flipped;
-                    out[s * n + i] += if bit { -1.0 } else { 1.0 };
-                }
+                counts[cumulative.partition_point(|&c| c <= u).min(cumulative.len() - 1)] += 1;
+            }
+            for i in 0..n {
+                let ones: usize = counts.iter().enumerate().filter(|(outcome, _)| outcome >> i & 1 == 1).map(|(_, &c)| c).sum();
+                let read_ones = read_ones(ones, shots, readout, rng);
+                out[s * n + i] = (shots as f64 - 2.0 * read_ones as f64) / shots as f64;
             }
         }
-        out.iter_mut().for_each(|z| *z /= shots as f64);
         Ok(out)
+    }
+}
+
+/// How many ones a qubit reads over `shots` bits, the first `ones` of them measured as ones, when
+/// each bit flips with probability `readout` on its own. Only the count matters to ⟨Z⟩, so
+/// rather than a draw for every bit this skips from one flip to the next by geometric gaps (a bit
+/// flips after `k` that do not with probability (1 - r)^k r): as many draws as flips, plus one.
+fn read_ones(ones: usize, shots: usize, readout: f64, rng: &mut Rng) -> usize {
+    if readout <= 0.0 {
+        return ones;
+    }
+    let log_stay = (1.0 - readout).ln();
+    let (mut read, mut at) = (ones, 0usize);
+    loop {
+        // 1 - uniform lies in (0, 1]; readout 1 gives ln(1 - r) = -inf and gaps of 0: every bit flips.
+        let gap = ((1.0 - rng.uniform()).ln() / log_stay).floor();
+        if gap >= (shots - at) as f64 {
+            return read;
+        }
+        at += gap as usize;
+        if at < ones {
+            read -= 1;
+        } else {
+            read += 1;
+        }
+        at += 1;
     }
 }
 

@@ -93,6 +93,46 @@ fn full_depolarising_and_full_damping_reach_their_fixed_points() {
     assert!(ground.expectations(0.25).iter().all(|z| (z - 0.5).abs() < 1e-12), "readout 1/4: 1 - 2r");
 }
 
+/// Under readout error r each bit read is the measured one flipped with probability r: ⟨Z_i⟩ reads
+/// (1 - 2r)⟨Z_i⟩, and two qubits' estimates from the same shots keep their outcome's correlation,
+/// scaled by (1 - 2r)^2: cov = (1 - 2r)^2 (⟨Z_i Z_j⟩ - ⟨Z_i⟩⟨Z_j⟩) / N, by hand from rho's diagonal.
+#[test]
+fn shots_under_readout_error_keep_the_qubits_correlation() {
+    let circuit = Circuit::new(4, 4).unwrap();
+    let mut rng = Rng::seed(3);
+    let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.normal()).collect();
+    let inputs: Vec<f64> = (0..circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
+    let rho = DensityMatrix::run(&circuit, &theta, &inputs, 1, &Noise::default()).unwrap();
+    let p = rho.probabilities(0);
+    let z = |outcome: usize, i: usize| if outcome >> i & 1 == 1 { -1.0 } else { 1.0 };
+    let mean_z = |i: usize| p.iter().enumerate().map(|(o, &p)| p * z(o, i)).sum::<f64>();
+    let mean_zz = |i: usize, j: usize| p.iter().enumerate().map(|(o, &p)| p * z(o, i) * z(o, j)).sum::<f64>();
+    let pairs = (0..4).flat_map(|i| (i + 1..4).map(move |j| (i, j)));
+    let covariance = |(i, j): (usize, usize)| mean_zz(i, j) - mean_z(i) * mean_z(j);
+    let (i, j) = pairs.max_by(|&a, &b| covariance(a).abs().total_cmp(&covariance(b).abs())).unwrap();
+    assert!(covariance((i, j)).abs() > 0.2, "the circuit entangles a pair: {}", covariance((i, j)));
+
+    let (readout, shots, draws) = (0.1, 40, 10_000);
+    let scale = 1.0 - 2.0 * readout;
+    let mut sampler = Rng::stream(8, "readout");
+    let estimates: Vec<Vec<f64>> = (0..draws).map(|_| rho.sample_expectations(shots, readout, &mut sampler).unwrap()).collect();
+    let mean = |q: usize| estimates.iter().map(|e| e[q]).sum::<f64>() / draws as f64;
+    let (mi, mj) = (mean(i), mean(j));
+    let sample_cov = estimates.iter().map(|e| (e[i] - mi) * (e[j] - mj)).sum::<f64>() / (draws - 1) as f64;
+    let expected_cov = scale * scale * covariance((i, j)) / shots as f64;
+    let var = |q: usize| (1.0 - (scale * mean_z(q)).powi(2)) / shots as f64;
+    // Means within 4 standard errors; the covariance within 5 (its error about sqrt(var_i var_j / draws)).
+    for (q, m) in [(i, mi), (j, mj)] {
+        assert!((m - scale * mean_z(q)).abs() < 4.0 * (var(q) / draws as f64).sqrt(), "qubit {q}: {m} vs {}", scale * mean_z(q));
+    }
+    let error = (var(i) * var(j) / draws as f64).sqrt();
+    assert!((sample_cov - expected_cov).abs() < 5.0 * error, "cov {sample_cov} vs {expected_cov} (error {error})");
+    // Readout 1 flips every bit: the same outcomes (drawn first, from the same generator state) read negated.
+    let measured = rho.sample_expectations(shots, 0.0, &mut Rng::seed(4)).unwrap();
+    let flipped = rho.sample_expectations(shots, 1.0, &mut Rng::seed(4)).unwrap();
+    assert_eq!(flipped, measured.iter().map(|z| -z).collect::<Vec<_>>());
+}
+
 #[test]
 fn shots_estimate_the_exact_expectations_with_the_binomial_spread() {
     let circuit = Circuit::new(4, 4).unwrap();
