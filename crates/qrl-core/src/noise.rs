@@ -161,12 +161,11 @@ impl DensityMatrix {
         let corners: Vec<usize> = self.corners(1 << q).collect();
         for part in [&mut self.re, &mut self.im] {
             for &v in &corners {
-                let at = [v, v | col, v | row, v | row | col].map(|i| i * batch);
-                for s in 0..batch {
-                    let new = f(at.map(|i| part[i + s]));
-                    for (i, value) in at.iter().zip(new) {
-                        part[i + s] = value;
-                    }
+                let at = [v, v | col, v | row, v | row | col].map(|i| i * batch..(i + 1) * batch);
+                // Four slices of the batch, which the compiler runs as vectors.
+                let [a, b, c, d] = part.get_disjoint_mut(at).expect("a block's four entries are distinct");
+                for (((a, b), c), d) in a.iter_mut().zip(b.iter_mut()).zip(c.iter_mut()).zip(d.iter_mut()) {
+                    [*a, *b, *c, *d] = f([*a, *b, *c, *d]);
                 }
             }
         }
@@ -215,18 +214,22 @@ impl DensityMatrix {
         let n = self.qubits;
         let bits = [0, 1 << qa, 1 << qb, (1 << qa) | (1 << qb)];
         let corners: Vec<usize> = self.corners((1 << qa) | (1 << qb)).collect();
+        let mut trace = vec![0.0; batch];
+        let entry = |v: usize, row: usize, col: usize| (v | row << n | col) * batch..(v | row << n | col) * batch + batch;
         for v in corners {
             for part in [&mut self.re, &mut self.im] {
-                for s in 0..batch {
-                    let trace: f64 = bits.iter().map(|&k| part[(v | k << n | k) * batch + s]).sum();
-                    for &row in &bits {
-                        for &col in &bits {
-                            part[(v | row << n | col) * batch + s] *= scale;
-                        }
+                // Each sample's trace of the block, its diagonal summed in order.
+                trace.copy_from_slice(&part[entry(v, bits[0], bits[0])]);
+                for &k in &bits[1..] {
+                    trace.iter_mut().zip(&part[entry(v, k, k)]).for_each(|(t, &x)| *t += x);
+                }
+                for &row in &bits {
+                    for &col in &bits {
+                        part[entry(v, row, col)].iter_mut().for_each(|x| *x *= scale);
                     }
-                    for &k in &bits {
-                        part[(v | k << n | k) * batch + s] += spread * trace;
-                    }
+                }
+                for &k in &bits {
+                    part[entry(v, k, k)].iter_mut().zip(&trace).for_each(|(x, &t)| *x += spread * t);
                 }
             }
         }
