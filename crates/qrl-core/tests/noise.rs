@@ -35,6 +35,16 @@ fn state_vector(circuit: &Circuit, theta: &[f64], inputs: &[f64], batch: usize) 
     out
 }
 
+/// A circuit of `shape` with angles θ ~ N(0, 1) and `batch` rows of inputs uniform in [-3, 3), and
+/// the generator that drew them, for what the test draws next.
+fn random_case(shape: (usize, usize), batch: usize, seed: u64) -> (Circuit, Vec<f64>, Vec<f64>, Rng) {
+    let circuit = Circuit::new(shape.0, shape.1).unwrap();
+    let mut rng = Rng::seed(seed);
+    let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.normal()).collect();
+    let inputs: Vec<f64> = (0..batch * circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
+    (circuit, theta, inputs, rng)
+}
+
 #[test]
 fn every_cirq_noise_case_matches_and_without_noise_equals_the_state_vector() {
     let cases = cirq_cases();
@@ -55,10 +65,7 @@ fn every_cirq_noise_case_matches_and_without_noise_equals_the_state_vector() {
 
 #[test]
 fn a_batch_is_each_sample_alone_and_noise_shrinks_the_bloch_vectors() {
-    let circuit = Circuit::new(4, 2).unwrap();
-    let mut rng = Rng::seed(3);
-    let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.normal()).collect();
-    let inputs: Vec<f64> = (0..3 * circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
+    let (circuit, theta, inputs, _) = random_case((4, 2), 3, 3);
     let noise = Noise { depolarizing: 0.01, depolarizing_2q: 0.02, amplitude_damping: 0.005, readout: 0.0 };
     let batch = DensityMatrix::run(&circuit, &theta, &inputs, 3, &noise).unwrap();
     let nl = circuit.num_inputs();
@@ -98,10 +105,7 @@ fn full_depolarising_and_full_damping_reach_their_fixed_points() {
 /// scaled by (1 - 2r)^2: cov = (1 - 2r)^2 (⟨Z_i Z_j⟩ - ⟨Z_i⟩⟨Z_j⟩) / N, by hand from rho's diagonal.
 #[test]
 fn shots_under_readout_error_keep_the_qubits_correlation() {
-    let circuit = Circuit::new(4, 4).unwrap();
-    let mut rng = Rng::seed(3);
-    let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.normal()).collect();
-    let inputs: Vec<f64> = (0..circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
+    let (circuit, theta, inputs, _) = random_case((4, 4), 1, 3);
     let rho = DensityMatrix::run(&circuit, &theta, &inputs, 1, &Noise::default()).unwrap();
     let p = rho.probabilities(0);
     let z = |outcome: usize, i: usize| if outcome >> i & 1 == 1 { -1.0 } else { 1.0 };
@@ -135,10 +139,7 @@ fn shots_under_readout_error_keep_the_qubits_correlation() {
 
 #[test]
 fn shots_estimate_the_exact_expectations_with_the_binomial_spread() {
-    let circuit = Circuit::new(4, 4).unwrap();
-    let mut rng = Rng::seed(11);
-    let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.normal()).collect();
-    let inputs: Vec<f64> = (0..circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
+    let (circuit, theta, inputs, _) = random_case((4, 4), 1, 11);
     let noise = Noise { depolarizing: 1e-3, depolarizing_2q: 1e-2, amplitude_damping: 3e-4, readout: 1e-2 };
     let rho = DensityMatrix::run(&circuit, &theta, &inputs, 1, &noise).unwrap();
     let exact = rho.expectations(noise.readout);
@@ -181,10 +182,7 @@ fn bad_noise_is_named() {
 
 #[test]
 fn parameter_shift_under_noise_is_the_derivative_of_the_density_matrix() {
-    let circuit = Circuit::new(3, 2).unwrap();
-    let mut rng = Rng::seed(8);
-    let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.normal()).collect();
-    let inputs: Vec<f64> = (0..circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
+    let (circuit, theta, inputs, _) = random_case((3, 2), 1, 8);
     let noise = Noise { depolarizing: 0.02, depolarizing_2q: 0.05, amplitude_damping: 0.01, readout: 0.03 };
     let exact = Measurement { noise, shots: None };
     let jac = exact.jacobians(&circuit, &theta, &inputs, &mut Rng::seed(0)).unwrap();
@@ -270,11 +268,8 @@ fn a_pqc_layer_under_noise_backpropagates_its_density_matrix_and_shots_repeat_by
 
 #[test]
 fn the_density_matrix_adjoint_equals_parameter_shift_with_every_channel() {
-    let circuit = Circuit::new(4, 3).unwrap();
-    let mut rng = Rng::seed(21);
     let batch = 3;
-    let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.normal()).collect();
-    let inputs: Vec<f64> = (0..batch * circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
+    let (circuit, theta, inputs, mut rng) = random_case((4, 3), batch, 21);
     let grad_out: Vec<f64> = (0..batch * 4).map(|_| rng.normal()).collect();
     let settings = [
         Noise::default(),
