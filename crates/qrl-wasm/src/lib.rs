@@ -26,14 +26,6 @@ use serde::{Deserialize, Serialize};
 use wasm_bindgen::prelude::*;
 use web_sys::CanvasRenderingContext2d;
 
-/// A copy of `values` as a Float32Array. Chromium copies a wasm memory view into a new array
-/// element by element (0.15 ms for a frame's conv maps) but `set` copies it as one block.
-fn float32_array(values: &[f32]) -> js_sys::Float32Array {
-    let array = js_sys::Float32Array::new_with_length(values.len() as u32);
-    array.copy_from(values);
-    array
-}
-
 fn to_js<T: serde::Serialize>(value: &T) -> Result<JsValue, JsError> {
     value.serialize(&serde_wasm_bindgen::Serializer::json_compatible()).map_err(|e| JsError::new(&e.to_string()))
 }
@@ -202,7 +194,7 @@ impl Model {
     /// `channel_max` a Float32Array of each map's largest value.
     #[wasm_bindgen(js_name = convMaps)]
     pub fn conv_maps(&self) -> Result<js_sys::Array, JsError> {
-        self.conv_objects(|_, layer, _| Ok(Some(float32_array(layer.sample(0)))))
+        self.conv_objects(|_, layer, _| Ok(Some(js_sys::Float32Array::from(layer.sample(0)))))
     }
 
     /// Draws each conv layer's maps of the last forward pass into its canvas (conv1, conv2, conv3
@@ -249,7 +241,7 @@ impl Model {
             }
             set(&map, "max", summary.max.into())?;
             set(&map, "active", summary.active.into())?;
-            set(&map, "channel_max", float32_array(&summary.channel_max).into())?;
+            set(&map, "channel_max", js_sys::Float32Array::from(&summary.channel_max[..]).into())?;
             maps.push(&map);
         }
         Ok(maps)
