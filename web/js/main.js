@@ -95,6 +95,23 @@ function show(step) {
   document.body.dataset.step = String(step);
   drawn(t0, String(step));
   remember();
+  prepareAhead(step + 1);
+}
+
+// While the page waits between frames, it makes the recording's frames for the next steps (as far
+// as PREPARE_AHEAD), so that playing on only has to draw them.
+const PREPARE_AHEAD = 600;
+let preparing = null;
+function prepareAhead(from) {
+  if (preparing !== null) cancelIdleCallback(preparing);
+  preparing = requestIdleCallback((deadline) => {
+    preparing = null;
+    const { replay } = shown;
+    const end = Math.min(replay.steps, shown.step + 1 + PREPARE_AHEAD);
+    let step = from;
+    while (step < end && deadline.timeRemaining() > 1) step = replay.prepare(step, 4);
+    if (step < end) prepareAhead(step);
+  });
 }
 
 // A live frame: the emulator's screen, the model on the observation, and the action `choose(analysis)` takes.

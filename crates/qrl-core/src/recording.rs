@@ -472,17 +472,25 @@ impl Recording {
     /// Step t's observation `[84, 84, 4]`, rebuilt from the raw frames. The cache keeps each
     /// step's frame once made, since every frame appears in four neighbouring observations.
     pub fn observation(&self, t: usize, cache: &mut FrameCache, out: &mut [u8]) {
-        cache.frames.resize(self.steps(), None);
         let steps = self.stack_steps(t);
         for &s in &steps {
-            if cache.frames[s].is_none() {
-                let mut frame = vec![0u8; FRAME_LEN];
-                self.step_frame(s, &mut cache.pre, &mut frame);
-                cache.frames[s] = Some(frame);
-            }
+            self.prepare(s, cache);
         }
-        let frame = |s: usize| cache.frames[s].as_deref().expect("filled above");
+        let frame = |s: usize| cache.frames[s].as_deref().expect("prepared above");
         interleave([frame(steps[0]), frame(steps[1]), frame(steps[2]), frame(steps[3])], out);
+    }
+
+    /// Makes step t's frame into the cache unless it is there; returns whether it made it. A player
+    /// calls this for the steps ahead while it waits, so that showing them finds their frames made.
+    pub fn prepare(&self, t: usize, cache: &mut FrameCache) -> bool {
+        cache.frames.resize(self.steps(), None);
+        if cache.frames[t].is_some() {
+            return false;
+        }
+        let mut frame = vec![0u8; FRAME_LEN];
+        self.step_frame(t, &mut cache.pre, &mut frame);
+        cache.frames[t] = Some(frame);
+        true
     }
 }
 

@@ -485,6 +485,19 @@ impl Replay {
         Ok(out)
     }
 
+    /// Makes the frames of the steps from `from` on that are not made yet, until `count` are made
+    /// or the recording ends; returns the step to go on from (`steps` when every frame is made).
+    /// The page calls this while it waits between frames, so that playing on shows made frames.
+    pub fn prepare(&mut self, from: usize, count: usize) -> usize {
+        let mut made = 0;
+        let mut step = from;
+        while step < self.rec.steps() && made < count {
+            made += usize::from(self.rec.prepare(step, &mut self.cache));
+            step += 1;
+        }
+        step
+    }
+
     /// What was recorded at step `step`: `{action, reward, done, episode_start, screen, q, latent, expectations}`.
     pub fn recorded(&self, step: usize) -> Result<JsValue, JsError> {
         self.check_step(step)?;

@@ -178,6 +178,26 @@ struct LatentBox {
     whisker_high: f64,
 }
 
+/// Frames made ahead (while the page waits) are the frames an observation would make: a recording
+/// prepared in pieces, in any order, gives every step's observation of one never prepared.
+#[wasm_bindgen_test]
+fn frames_made_ahead_give_the_same_observations() {
+    let (_, mut plain) = breakout();
+    let (_, mut ahead) = breakout();
+    let steps = ahead.steps();
+    assert_eq!(ahead.prepare(steps / 2, 10), steps / 2 + 10, "ten frames made from the middle");
+    assert_eq!(ahead.prepare(steps / 2, 10), steps / 2 + 20, "the next ten: the first ten are made");
+    let mut step = 0;
+    while step < steps {
+        step = ahead.prepare(step, 7);
+    }
+    assert_eq!(step, steps);
+    assert_eq!(ahead.prepare(0, 1), steps, "nothing left to make");
+    for t in (0..steps).rev() {
+        assert_eq!(ahead.observation(t).unwrap(), plain.observation(t).unwrap(), "step {t}");
+    }
+}
+
 #[wasm_bindgen_test]
 fn a_recording_replays_with_the_native_q_values_on_every_step() {
     let (mut model, mut replay) = breakout();
