@@ -298,7 +298,10 @@ impl DensityMatrix {
             counts.fill(0);
             for _ in 0..shots {
                 let u = rng.uniform() * total;
-                counts[cumulative.partition_point(|&c| c <= u).min(cumulative.len() - 1)] += 1;
+                // The first outcome whose cumulative probability passes u: as the sums never fall,
+                // the count of those at or below u, which runs without a branch to mispredict.
+                let below = cumulative.iter().filter(|&&c| c <= u).count();
+                counts[below.min(cumulative.len() - 1)] += 1;
             }
             for i in 0..n {
                 let ones: usize = counts.iter().enumerate().filter(|(outcome, _)| outcome >> i & 1 == 1).map(|(_, &c)| c).sum();
