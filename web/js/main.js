@@ -56,11 +56,11 @@ function qSpread(model, actions) {
   });
 }
 
-// The shown model on one observation, and the panels that need nothing else.
-function analyse(observation) {
+// The shown model's analysis `a` of an observation (`observation()` gives it) in the panels that
+// need nothing else.
+function drawAnalysis(a, observation) {
   const { model } = shown;
-  if (isOpen("frames")) drawObservation(observation);
-  const a = model.analyze(observation);
+  if (isOpen("frames")) drawObservation(observation());
   if (isOpen("conv")) drawConvMaps(model);
   if (isOpen("qubits")) drawBloch(a.bloch);
   if (isOpen("circuit")) shown.showAngles?.(model.theta(), a.latent);
@@ -85,7 +85,7 @@ function show(step) {
   const recorded = replay.recorded(step);
   // A closed panel is not drawn; opening it draws the current frame (see the toggle handler).
   if (isOpen("screen")) drawScreen(replay, recorded.screen);
-  const a = analyse(replay.observation(step));
+  const a = drawAnalysis(model.analyzeStep(replay, step), () => replay.observation(step));
   if (isOpen("q")) drawQ(a, recorded, shown.info.action_names, fineTune.updates, qSpread(model, a.q.length));
   drawTimelineMarker(step, replay.steps);
   $("scrub").value = String(step);
@@ -95,14 +95,29 @@ function show(step) {
   document.body.dataset.step = String(step);
   drawn(t0, String(step));
   remember();
-  prepareAhead(step + 1);
+  analyseAhead();
+  prepareFrames(step + 1);
 }
 
-// While the page waits between frames, it makes the recording's frames for the next steps (as far
-// as PREPARE_AHEAD), so that playing on only has to draw them.
+// While the page waits between frames, the model analyses the next step (at the latest
+// ANALYSE_WITHIN_MS after this frame, idle or not) and the recording makes the frames of the steps
+// after (as far as PREPARE_AHEAD, in idle time only), so that playing on only has to draw them.
+const ANALYSE_WITHIN_MS = 8;
 const PREPARE_AHEAD = 600;
+let analysing = null;
 let preparing = null;
-function prepareAhead(from) {
+function analyseAhead() {
+  if (analysing !== null) cancelIdleCallback(analysing);
+  analysing = requestIdleCallback(
+    () => {
+      analysing = null;
+      shown.model.analyzeAhead(shown.replay);
+    },
+    { timeout: ANALYSE_WITHIN_MS },
+  );
+}
+
+function prepareFrames(from) {
   if (preparing !== null) cancelIdleCallback(preparing);
   preparing = requestIdleCallback((deadline) => {
     preparing = null;
@@ -110,14 +125,14 @@ function prepareAhead(from) {
     const end = Math.min(replay.steps, shown.step + 1 + PREPARE_AHEAD);
     let step = from;
     while (step < end && deadline.timeRemaining() > 1) step = replay.prepare(step, 4);
-    if (step < end) prepareAhead(step);
+    if (step < end) prepareFrames(step);
   });
 }
 
 // A live frame: the emulator's screen, the model on the observation, and the action `choose(analysis)` takes.
 function showLive(frame, choose) {
   const t0 = performance.now();
-  const a = analyse(frame.observation);
+  const a = drawAnalysis(shown.model.analyze(frame.observation), () => frame.observation);
   const action = choose(a);
   if (isOpen("screen")) drawLiveScreen(frame.screen);
   if (isOpen("q")) drawQ(a, { action }, shown.info.action_names, fineTune.updates, qSpread(shown.model, a.q.length));

@@ -23,6 +23,7 @@ use qrl_core::rng::Rng;
 use qrl_core::stats::BoxStats;
 use qrl_core::{checkpoint, circuit, diagram};
 use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicU64, Ordering};
 use wasm_bindgen::prelude::*;
 use web_sys::CanvasRenderingContext2d;
 
@@ -124,10 +125,22 @@ impl Circuit {
     }
 }
 
+/// Step `.1` of the recording `.0` (a [`Replay`]'s `id`).
+type ReplayStep = (u64, usize);
+
 /// A Q-network loaded from checkpoint bytes, as the trainer wrote them.
 #[wasm_bindgen]
 pub struct Model {
     net: QNetwork,
+    /// `net` again with activations of its own: it analyses a recording's next step while the page
+    /// waits ([`Model::analyze_ahead`]) and changes places with `net` when the page shows that step.
+    ahead: QNetwork,
+    /// The step of a recording that `net`'s and `ahead`'s last forward passes analysed, if they analysed one.
+    net_step: Option<ReplayStep>,
+    ahead_step: Option<ReplayStep>,
+    /// Shots make each forward pass a draw of its own, in the order the page shows the steps, so
+    /// nothing is analysed ahead under them.
+    shots: bool,
     info: checkpoint::CheckpointInfo,
     conv_grids: ConvGrids,
 }
@@ -138,7 +151,8 @@ impl Model {
     #[wasm_bindgen(js_name = fromCheckpoint)]
     pub fn from_checkpoint(bytes: &[u8]) -> Result<Model, JsError> {
         let (net, info) = checkpoint::load(bytes)?;
-        Ok(Model { net, info, conv_grids: ConvGrids::default() })
+        let ahead = net.clone();
+        Ok(Model { net, ahead, net_step: None, ahead_step: None, shots: false, info, conv_grids: ConvGrids::default() })
     }
 
     /// `{model: {kind, qubits, layers, actions, ...}, game, preprocessing, step, seed}`.
@@ -170,6 +184,7 @@ impl Model {
         if observation.len() != OBS_LEN {
             return Err(JsError::new(&format!("an observation has {OBS_LEN} bytes, got {}", observation.len())));
         }
+        self.net_step = None;
         Ok(self.net.forward(observation, 1)?.to_vec())
     }
 
@@ -255,7 +270,48 @@ impl Model {
     /// Everything the page shows of one observation:
     /// `{q, greedy, latent, expectations, bloch: [[x, y, z] per qubit]}`.
     pub fn analyze(&mut self, observation: &[u8]) -> Result<JsValue, JsError> {
-        let q = self.forward(observation)?;
+        self.forward(observation)?;
+        self.analysis()
+    }
+
+    /// [`Model::analyze`] of step `step` of `replay`: what [`Model::analyze_ahead`] made of it,
+    /// if it did, or a forward pass of its observation now.
+    #[wasm_bindgen(js_name = analyzeStep)]
+    pub fn analyze_step(&mut self, replay: &mut Replay, step: usize) -> Result<JsValue, JsError> {
+        replay.check_step(step)?;
+        let wanted = Some((replay.id, step));
+        if self.ahead_step == wanted {
+            std::mem::swap(&mut self.net, &mut self.ahead);
+            std::mem::swap(&mut self.net_step, &mut self.ahead_step);
+        } else if self.net_step != wanted {
+            self.forward(&replay.observation(step)?)?;
+            self.net_step = wanted;
+        }
+        self.analysis()
+    }
+
+    /// Analyses the step of `replay` after the one [`Model::analyze_step`] showed last, so that
+    /// showing it next finds it done: the page calls this while it waits between frames. Returns
+    /// false when there was nothing to do (that step is analysed, the recording ends, the last
+    /// step shown is not of `replay`, or shots are drawn).
+    #[wasm_bindgen(js_name = analyzeAhead)]
+    pub fn analyze_ahead(&mut self, replay: &mut Replay) -> Result<bool, JsError> {
+        let Some((recording, shown)) = self.net_step.filter(|&(recording, _)| recording == replay.id && !self.shots) else {
+            return Ok(false);
+        };
+        let next = Some((recording, shown + 1));
+        if shown + 1 >= replay.rec.steps() || self.ahead_step == next {
+            return Ok(false);
+        }
+        self.ahead_step = None;
+        self.ahead.forward(&replay.observation(shown + 1)?, 1)?;
+        self.ahead_step = next;
+        Ok(true)
+    }
+
+    /// The last forward pass, as [`Model::analyze`] returns it.
+    fn analysis(&self) -> Result<JsValue, JsError> {
+        let q = self.net.q_values().to_vec();
         to_js(&Analysis {
             greedy: qrl_core::model::greedy(&q),
             q,
@@ -281,7 +337,11 @@ impl Model {
             seed: u64,
         }
         let s: Settings = serde_wasm_bindgen::from_value(settings).map_err(|e| JsError::new(&format!("measurement: {e}")))?;
-        Ok(self.net.set_measurement(Measurement { noise: s.noise, shots: s.shots }, s.seed)?)
+        let measurement = Measurement { noise: s.noise, shots: s.shots };
+        self.net.set_measurement(measurement, s.seed)?;
+        self.ahead.set_measurement(measurement, s.seed)?;
+        (self.net_step, self.ahead_step, self.shots) = (None, None, s.shots.is_some());
+        Ok(())
     }
 
     /// The Q-values of the last observation [`Model::forward`] or [`Model::analyze`] saw, read
@@ -295,6 +355,8 @@ impl Model {
         }
         let draws = draws.clamp(1, 100);
         let features = features[..features.len() / self.net.batch()].repeat(draws);
+        // The head's pass overwrites the circuit's last expectations.
+        self.net_step = None;
         Ok(self.net.forward_head(&features, draws)?)
     }
 
@@ -333,6 +395,7 @@ impl Model {
                 batch[start + j] = at(col);
             }
         }
+        self.net_step = None;
         Ok(self.net.forward_head(&batch, n)?)
     }
 }
@@ -368,6 +431,7 @@ impl FeatureMean {
             for (k, observation) in observations.chunks_exact_mut(OBS_LEN).take(batch).enumerate() {
                 replay.rec.observation(start + k, &mut replay.cache, observation);
             }
+            model.net_step = None;
             model.net.forward(&observations[..batch * OBS_LEN], batch)?;
             let features = model.net.features();
             let width = features.len() / batch;
@@ -409,6 +473,8 @@ struct Analysis {
 pub struct Replay {
     rec: Recording,
     cache: FrameCache,
+    /// Tells this recording from every other one the page loads, for the steps a model analysed.
+    id: u64,
 }
 
 #[derive(Serialize)]
@@ -428,7 +494,8 @@ impl Replay {
     /// Parses a recording's payload (the page has already gunzipped the file).
     #[wasm_bindgen(js_name = fromBytes)]
     pub fn from_bytes(payload: &[u8]) -> Result<Replay, JsError> {
-        Ok(Replay { rec: Recording::parse(payload)?, cache: FrameCache::default() })
+        static LOADED: AtomicU64 = AtomicU64::new(0);
+        Ok(Replay { rec: Recording::parse(payload)?, cache: FrameCache::default(), id: LOADED.fetch_add(1, Ordering::Relaxed) })
     }
 
     #[wasm_bindgen(getter)]

@@ -198,6 +198,65 @@ fn frames_made_ahead_give_the_same_observations() {
     }
 }
 
+/// What the page shows of a step is the same whether the model analysed it ahead (while the page
+/// waited) or now, and the same as its observation gives: playing on, scrubbing back, after a
+/// step of another copy of the recording, across a change of measurement and after the head ran
+/// again for the shots' spread.
+#[wasm_bindgen_test]
+fn steps_analysed_ahead_show_what_their_observations_give() {
+    let (mut model, mut replay) = breakout();
+    let (mut plain, mut copy) = breakout();
+    let last = replay.steps() - 1;
+    let conv_values = |model: &Model| -> Vec<Vec<f32>> {
+        let maps = model.conv_maps().unwrap();
+        (0..maps.length())
+            .map(|i| js_sys::Float32Array::from(js_sys::Reflect::get(&maps.get(i), &"values".into()).unwrap()).to_vec())
+            .collect()
+    };
+    let check = |model: &mut Model, replay: &mut Replay, plain: &mut Model, step: usize| {
+        let shown: serde_json::Value = serde_wasm_bindgen::from_value(model.analyze_step(replay, step).unwrap()).unwrap();
+        let observation = replay.observation(step).unwrap();
+        let expected: serde_json::Value = serde_wasm_bindgen::from_value(plain.analyze(&observation).unwrap()).unwrap();
+        assert_eq!(shown, expected, "step {step}");
+        assert_eq!(conv_values(model), conv_values(plain), "step {step}: conv maps");
+    };
+    for step in 0..4 {
+        check(&mut model, &mut replay, &mut plain, step);
+        assert!(model.analyze_ahead(&mut replay).unwrap(), "step {} is analysed ahead", step + 1);
+        assert!(!model.analyze_ahead(&mut replay).unwrap(), "and only once");
+    }
+    // Scrubbing elsewhere, and back to the step analysed ahead.
+    check(&mut model, &mut replay, &mut plain, 40);
+    check(&mut model, &mut replay, &mut plain, 4);
+    assert!(model.analyze_ahead(&mut replay).unwrap());
+    check(&mut model, &mut replay, &mut plain, 3);
+    check(&mut model, &mut replay, &mut plain, 5);
+    // Another copy of the recording is another recording: nothing of it was analysed.
+    assert!(!model.analyze_ahead(&mut copy).unwrap());
+    check(&mut model, &mut copy, &mut plain, 6);
+    assert!(model.analyze_ahead(&mut copy).unwrap());
+    check(&mut model, &mut replay, &mut plain, 7);
+    // A new measurement drops what was analysed under the old one.
+    assert!(model.analyze_ahead(&mut replay).unwrap());
+    let noise = serde_json::json!({"noise": {"depolarizing": 0.01, "readout": 0.02}});
+    let js = |v: &serde_json::Value| serde::Serialize::serialize(v, &serde_wasm_bindgen::Serializer::json_compatible()).unwrap();
+    model.set_measurement(js(&noise)).unwrap();
+    plain.set_measurement(js(&noise)).unwrap();
+    check(&mut model, &mut replay, &mut plain, 8);
+    // The head run again (the shots' spread) leaves the shown step's numbers to be made anew.
+    model.q_draws(3).unwrap();
+    check(&mut model, &mut replay, &mut plain, 8);
+    assert!(model.analyze_ahead(&mut replay).unwrap());
+    check(&mut model, &mut replay, &mut plain, 9);
+    check(&mut model, &mut replay, &mut plain, last);
+    assert!(!model.analyze_ahead(&mut replay).unwrap(), "the recording ends");
+    // Under shots each forward pass is a draw of its own, in the order the steps are shown.
+    model.set_measurement(js(&serde_json::json!({"shots": 100, "seed": 3}))).unwrap();
+    model.analyze_step(&mut replay, 10).unwrap();
+    assert!(!model.analyze_ahead(&mut replay).unwrap());
+    assert!(model.analyze_step(&mut replay, last + 1).is_err());
+}
+
 #[wasm_bindgen_test]
 fn a_recording_replays_with_the_native_q_values_on_every_step() {
     let (mut model, mut replay) = breakout();
