@@ -81,6 +81,14 @@ function forwardTimes(page, game, runs) {
   );
 }
 
+// Opens the playground and makes sure its timer is the fine one (see harness.mjs's ISOLATED).
+async function openIsolated(browser, base, hash) {
+  const page = await openPlayground(browser, base, hash);
+  if (!(await page.evaluate(() => crossOriginIsolated)))
+    throw new Error(`${base} is not cross-origin isolated: its timer is 0.1 ms coarse`);
+  return page;
+}
+
 const sortedOf = (values) => [...values].sort((a, b) => a - b);
 const quantile = (sorted, p) => sorted[Math.min(sorted.length - 1, Math.floor(p * sorted.length))];
 const median = (values) => quantile(sortedOf(values), 0.5);
@@ -99,15 +107,15 @@ function frameLine(game, times, build) {
   });
 }
 
-const server = await serveWeb();
-const other = VS ? await serveWeb(VS) : null;
+const server = await serveWeb(undefined, { isolated: true });
+const other = VS ? await serveWeb(VS, { isolated: true }) : null;
 const browser = await launchChromium();
 try {
   for (const game of ["pong", "breakout"]) {
-    const page = await openPlayground(browser, server.base, `#game=${game}`);
+    const page = await openIsolated(browser, server.base, `#game=${game}`);
     if (other) {
       // Both pages warm up, then take turns; the first of each pair alternates too.
-      const vs = await openPlayground(browser, other.base, `#game=${game}`);
+      const vs = await openIsolated(browser, other.base, `#game=${game}`);
       await replayFrames(page, 20, 0);
       await replayFrames(vs, 20, 0);
       const [mine, theirs, ratios] = [[], [], []];
@@ -164,7 +172,7 @@ try {
   }
   // Live play, for this build alone.
   for (const game of other ? [] : ["pong", "breakout"]) {
-    const page = await openPlayground(browser, server.base, `#game=${game}`);
+    const page = await openIsolated(browser, server.base, `#game=${game}`);
     await page.evaluate(() => {
       for (const d of document.querySelectorAll("details.panel")) d.open = true;
     });

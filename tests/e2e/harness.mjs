@@ -10,15 +10,19 @@ import { chromium } from "playwright-core";
 export const WEB = fileURLToPath(new URL("../../web/", import.meta.url));
 const TYPES = { ".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".wasm": "application/wasm" };
 
-/** Serves `root` (web/) statically; resolves to { base, close }. */
-export async function serveWeb(root = WEB) {
+// Headers that make the page cross-origin isolated, which gives it a timer of microseconds where
+// it otherwise has one of 0.1 ms: the page benchmark times frames of about a millisecond.
+const ISOLATED = { "cross-origin-opener-policy": "same-origin", "cross-origin-embedder-policy": "require-corp" };
+
+/** Serves `root` (web/) statically, cross-origin isolated if `isolated`; resolves to { base, close }. */
+export async function serveWeb(root = WEB, { isolated = false } = {}) {
   const server = createServer(async (req, res) => {
     const requested = normalize(decodeURIComponent(new URL(req.url, "http://x").pathname)).replace(/^\/+/, "");
     const path = requested === "" || requested === "." ? "index.html" : requested;
     try {
       if (path.startsWith("..")) throw new Error("outside web/");
       const body = await readFile(join(root, path));
-      res.writeHead(200, { "content-type": TYPES[extname(path)] ?? "application/octet-stream" });
+      res.writeHead(200, { "content-type": TYPES[extname(path)] ?? "application/octet-stream", ...(isolated ? ISOLATED : {}) });
       res.end(body);
     } catch {
       res.writeHead(404).end();
