@@ -115,7 +115,7 @@ impl DensityMatrix {
         let entries = circuit.dim() * circuit.dim();
         let mut rho = Self { qubits: n, batch, re: vec![0.0; entries * batch], im: vec![0.0; entries * batch] };
         rho.re[..batch].fill(1.0); // |0…0><0…0|
-        let (mut cos, mut sin, mut sin_conj) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut cos, mut sin, mut sin_conj, mut trace) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for gate in circuit.gates() {
             match *gate {
                 Gate::Rotation { axis, qubit, angle } => {
@@ -129,13 +129,21 @@ impl DensityMatrix {
                     keep(&rho);
                     rho.depolarize_and_damp(qubit, noise.depolarizing, noise.amplitude_damping);
                 }
-                Gate::Cz { control, target } => {
+                Gate::Cz { control, target } if noise.depolarizing_2q == 0.0 && noise.amplitude_damping == 0.0 => {
                     let both = (1 << control) | (1 << target);
                     negate_where(both << n, batch, &mut rho.re, &mut rho.im);
                     negate_where(both, batch, &mut rho.re, &mut rho.im);
-                    rho.depolarize_pair(control, target, noise.depolarizing_2q);
-                    rho.depolarize_and_damp(control, 0.0, noise.amplitude_damping);
-                    rho.depolarize_and_damp(target, 0.0, noise.amplitude_damping);
+                }
+                // The gate and the three channels after it act on the same 4x4 blocks: one pass
+                // over them does each one's operations, entry by entry, in the same order.
+                Gate::Cz { control, target } => {
+                    trace.resize(batch, 0.0);
+                    rho.map_pair_blocks(control, target, |x| {
+                        cz_block(x);
+                        depolarize_pair_block(x, noise.depolarizing_2q, &mut trace);
+                        damp_pair_block(x, 0, noise.amplitude_damping);
+                        damp_pair_block(x, 1, noise.amplitude_damping);
+                    })
                 }
             }
         }
@@ -171,20 +179,13 @@ impl DensityMatrix {
         }
     }
 
-    /// Depolarising with p, then amplitude damping with gamma, on qubit q, in one pass over the
-    /// blocks [[a, b], [c, d]]. (1-p) rho + p/3 (X rho X + Y rho Y + Z rho Z) mixes the diagonal by
-    /// 2p/3 and shrinks the off-diagonal by 1 - 4p/3; damping gives
-    /// [[a + gamma d, k b], [k c, (1-gamma) d]], k = sqrt(1 - gamma).
+    /// Depolarising with p, then amplitude damping with gamma, on qubit q, in one pass over its
+    /// blocks ([`depolarize_and_damp_block`]).
     fn depolarize_and_damp(&mut self, q: usize, p: f64, gamma: f64) {
         if p == 0.0 && gamma == 0.0 {
             return;
         }
-        let (keep, mix, shrink) = (1.0 - 2.0 * p / 3.0, 2.0 * p / 3.0, 1.0 - 4.0 * p / 3.0);
-        let k = (1.0 - gamma).sqrt();
-        self.map_blocks(q, |[a, b, c, d]| {
-            let (a, d) = (keep * a + mix * d, keep * d + mix * a);
-            [a + gamma * d, k * shrink * b, k * shrink * c, (1.0 - gamma) * d]
-        });
+        self.map_blocks(q, depolarize_and_damp_block(p, gamma));
     }
 
     /// The adjoint (Heisenberg picture) of [`DensityMatrix::depolarize_and_damp`], for an
@@ -202,35 +203,20 @@ impl DensityMatrix {
         });
     }
 
-    /// The two-qubit depolarising channel on (qa, qb). The 15 non-identity Pauli pairs and the
-    /// identity together twirl a 4x4 block to its trace times I/4, so the channel is
-    /// (1 - 16p/15) rho + (16p/15) (I/4 ⊗ Tr_ab rho).
-    fn depolarize_pair(&mut self, qa: usize, qb: usize, p: f64) {
-        if p == 0.0 {
-            return;
-        }
-        let (scale, spread) = (1.0 - 16.0 * p / 15.0, 4.0 * p / 15.0);
-        let batch = self.batch;
-        let n = self.qubits;
+    /// Applies `f` to every 4x4 block of qubits (qa, qb), to the real and the imaginary parts
+    /// alike: `f` gets the block's 16 entries, each a slice of the batch (entry (r, c) is `x[4 r + c]`,
+    /// bit 0 of r and c qa's, bit 1 qb's), which stay in the cache while it runs.
+    fn map_pair_blocks(&mut self, qa: usize, qb: usize, mut f: impl FnMut(&mut [&mut [f64]; 16])) {
+        let (n, batch) = (self.qubits, self.batch);
         let bits = [0, 1 << qa, 1 << qb, (1 << qa) | (1 << qb)];
-        let corners: Vec<usize> = self.corners((1 << qa) | (1 << qb)).collect();
-        let mut trace = vec![0.0; batch];
-        let entry = |v: usize, row: usize, col: usize| (v | row << n | col) * batch..(v | row << n | col) * batch + batch;
-        for v in corners {
-            for part in [&mut self.re, &mut self.im] {
-                // Each sample's trace of the block, its diagonal summed in order.
-                trace.copy_from_slice(&part[entry(v, bits[0], bits[0])]);
-                for &k in &bits[1..] {
-                    trace.iter_mut().zip(&part[entry(v, k, k)]).for_each(|(t, &x)| *t += x);
-                }
-                for &row in &bits {
-                    for &col in &bits {
-                        part[entry(v, row, col)].iter_mut().for_each(|x| *x *= scale);
-                    }
-                }
-                for &k in &bits {
-                    part[entry(v, k, k)].iter_mut().zip(&trace).for_each(|(x, &t)| *x += spread * t);
-                }
+        let corners: Vec<usize> = self.corners(bits[3]).collect();
+        for part in [&mut self.re, &mut self.im] {
+            for &v in &corners {
+                let at: [std::ops::Range<usize>; 16] = std::array::from_fn(|k| {
+                    let i = v | bits[k / 4] << n | bits[k % 4];
+                    i * batch..(i + 1) * batch
+                });
+                f(&mut part.get_disjoint_mut(at).expect("a block's sixteen entries are distinct"));
             }
         }
     }
@@ -482,7 +468,7 @@ pub fn adjoint_backward(
     }
     grad_theta.fill(0.0);
     let entries = dim * dim;
-    let (mut cos, mut sin, mut sin_conj, mut grad) = (Vec::new(), Vec::new(), Vec::new(), vec![0.0; batch]);
+    let (mut cos, mut sin, mut sin_conj, mut grad, mut trace) = (Vec::new(), Vec::new(), Vec::new(), vec![0.0; batch], Vec::new());
     let lambda = &mut observable;
     for gate in circuit.gates().iter().rev() {
         match *gate {
@@ -505,7 +491,8 @@ pub fn adjoint_backward(
             Gate::Cz { control, target } => {
                 lambda.depolarize_and_damp_adjoint(target, 0.0, noise.amplitude_damping);
                 lambda.depolarize_and_damp_adjoint(control, 0.0, noise.amplitude_damping);
-                lambda.depolarize_pair(control, target, noise.depolarizing_2q);
+                trace.resize(batch, 0.0);
+                lambda.map_pair_blocks(control, target, |x| depolarize_pair_block(x, noise.depolarizing_2q, &mut trace));
                 let both = (1 << control) | (1 << target);
                 negate_where(both << n, batch, &mut lambda.re, &mut lambda.im);
                 negate_where(both, batch, &mut lambda.re, &mut lambda.im);
@@ -513,6 +500,66 @@ pub fn adjoint_backward(
         }
     }
     Ok(())
+}
+
+/// CZ on a 4x4 block of its two qubits (see [`DensityMatrix::map_pair_blocks`]): the entries
+/// whose row or column, not both, is |11> change sign.
+fn cz_block(x: &mut [&mut [f64]; 16]) {
+    for (k, entry) in x.iter_mut().enumerate() {
+        if (k / 4 == 3) != (k % 4 == 3) {
+            entry.iter_mut().for_each(|v| *v = -*v);
+        }
+    }
+}
+
+/// The two-qubit depolarising channel with p on a 4x4 block of its qubits, `trace` the room for
+/// the block's trace, sample by sample. The 15 non-identity Pauli pairs and the identity together
+/// twirl the block to its trace times I/4, so the channel is (1 - 16p/15) rho + (16p/15) (I/4 ⊗ Tr_ab rho).
+fn depolarize_pair_block(x: &mut [&mut [f64]; 16], p: f64, trace: &mut [f64]) {
+    if p == 0.0 {
+        return;
+    }
+    let (scale, spread) = (1.0 - 16.0 * p / 15.0, 4.0 * p / 15.0);
+    trace.copy_from_slice(x[0]);
+    for k in [5, 10, 15] {
+        trace.iter_mut().zip(x[k].iter()).for_each(|(t, &v)| *t += v);
+    }
+    x.iter_mut().for_each(|entry| entry.iter_mut().for_each(|v| *v *= scale));
+    for k in [0, 5, 10, 15] {
+        x[k].iter_mut().zip(trace.iter()).for_each(|(v, &t)| *v += spread * t);
+    }
+}
+
+/// Depolarising with p, then amplitude damping with gamma, on one 2x2 block [[a, b], [c, d]] of
+/// a qubit's row and column bits. (1-p) rho + p/3 (X rho X + Y rho Y + Z rho Z) mixes the diagonal
+/// by 2p/3 and shrinks the off-diagonal by 1 - 4p/3; damping gives
+/// [[a + gamma d, k b], [k c, (1-gamma) d]], k = sqrt(1 - gamma).
+fn depolarize_and_damp_block(p: f64, gamma: f64) -> impl Fn([f64; 4]) -> [f64; 4] {
+    let (keep, mix, shrink) = (1.0 - 2.0 * p / 3.0, 2.0 * p / 3.0, 1.0 - 4.0 * p / 3.0);
+    let k = (1.0 - gamma).sqrt();
+    move |[a, b, c, d]| {
+        let (a, d) = (keep * a + mix * d, keep * d + mix * a);
+        [a + gamma * d, k * shrink * b, k * shrink * c, (1.0 - gamma) * d]
+    }
+}
+
+/// Amplitude damping with gamma on one qubit of a 4x4 block (`bit` 0: the block's first qubit, 1:
+/// its second).
+fn damp_pair_block(x: &mut [&mut [f64]; 16], bit: usize, gamma: f64) {
+    if gamma == 0.0 {
+        return;
+    }
+    let damp = depolarize_and_damp_block(0.0, gamma);
+    let m = 1 << bit;
+    for r in (0..4).filter(|r| r & m == 0) {
+        for c in (0..4).filter(|c| c & m == 0) {
+            let at = [4 * r + c, 4 * r + (c | m), 4 * (r | m) + c, 4 * (r | m) + (c | m)];
+            let [a, b, c, d] = x.get_disjoint_mut(at).expect("a block's four entries are distinct");
+            for (((a, b), c), d) in a.iter_mut().zip(b.iter_mut()).zip(c.iter_mut()).zip(d.iter_mut()) {
+                [*a, *b, *c, *d] = damp([*a, *b, *c, *d]);
+            }
+        }
+    }
 }
 
 /// grad[s] = Im Tr(Lambda P_q sigma) = Im sum_{r,c} Lambda[r][c] (P_q sigma)[c][r], per sample.
