@@ -432,7 +432,7 @@ impl Run {
         let state = RunState::decode(&read(STATE_FILE)?, &self.state_layout(info.step)).map_err(|e| anyhow!("{STATE_FILE}: {e}"))?;
         let replay = self.read_replay(dir, &state)?;
 
-        self.learner.online = online;
+        self.install_online(online)?;
         self.learner.adam.step = state.adam_step;
         self.learner.adam.m = state.adam_m;
         self.learner.adam.v = state.adam_v;
@@ -502,9 +502,19 @@ impl Run {
     /// Adam starts again, the random generators are new streams of the seed for this step, the
     /// game starts a new episode and the replay memory refills before the run learns again. The
     /// episode count and the recent returns come from `episodes.csv`, cut back to the step.
+    /// Makes `online`, read from a checkpoint, the online network, measured as the run's config
+    /// says (a checkpoint's network is exact): under noise it trains under noise on from here too.
+    /// Its shots are drawn afresh from the run's seed, so a run under shots goes on, but not
+    /// exactly as it would have without the stop.
+    fn install_online(&mut self, mut online: QNetwork) -> Result<()> {
+        online.set_measurement(self.config.measurement(), self.config.seed)?;
+        self.learner.online = online;
+        Ok(())
+    }
+
     fn restart_from_weights(&mut self, dir: &Path, online: QNetwork, step: u64) -> Result<()> {
         let seed = self.config.seed;
-        self.learner.online = online;
+        self.install_online(online)?;
         self.learner.sync_target();
         self.explore = Rng::stream(seed, &format!("exploration from step {step}"));
         self.sample = Rng::stream(seed, &format!("replay from step {step}"));

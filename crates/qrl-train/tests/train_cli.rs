@@ -160,6 +160,22 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     assert_eq!((greedy["cut"].as_u64(), greedy["max_steps"].as_u64()), (Some(2), Some(200)), "{greedy}");
 }
 
+/// A run under hardware noise resumed from its checkpoint trains under that noise on: without
+/// shots the density matrix is exact, so it ends with the very weights of a run that never stopped.
+#[test]
+fn a_run_under_noise_resumes_under_it_exactly() {
+    let root = tempfile::tempdir().unwrap();
+    let (whole, stopped) = (root.path().join("whole"), root.path().join("stopped"));
+    for (dir, steps) in [(&whole, "1500"), (&stopped, "600")] {
+        let noise = ["--noise", "0.001,0.01,0.0003,0.01", "--seed", "5", "--steps", steps, "--out", dir.to_str().unwrap()];
+        ok(train(&[&SMALL[..], &noise].concat()));
+    }
+    ok(train(&["--resume", stopped.to_str().unwrap(), "--steps", "1500", "--quiet"]));
+    assert_eq!(train_rows(&stopped), train_rows(&whole), "the same losses and Q-values after the resume");
+    let model = |d: &Path| std::fs::read(d.join("checkpoints/latest/model.safetensors")).unwrap();
+    assert!(model(&stopped) == model(&whole), "the resumed run ends with the very same weights");
+}
+
 #[test]
 fn a_run_resumed_without_its_replay_memory_refills_it_before_it_learns() {
     let root = tempfile::tempdir().unwrap();
