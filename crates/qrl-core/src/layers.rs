@@ -416,6 +416,15 @@ impl PqcLayer {
         Ok(())
     }
 
+    /// The generator the shots are drawn from, as it stands: a resumed run goes on from it.
+    pub fn shots_rng(&self) -> &Rng {
+        &self.shots_rng
+    }
+
+    pub fn set_shots_rng(&mut self, rng: Rng) {
+        self.shots_rng = rng;
+    }
+
     pub fn measurement(&self) -> &Measurement {
         &self.measurement
     }

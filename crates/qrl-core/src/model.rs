@@ -427,6 +427,21 @@ impl QNetwork {
         self.batch
     }
 
+    /// The generator a hybrid model's shots are drawn from (see [`QNetwork::set_measurement`]).
+    pub fn shots_rng(&self) -> Option<&Rng> {
+        match &self.head {
+            Head::Hybrid { pqc, .. } => Some(pqc.shots_rng()),
+            _ => None,
+        }
+    }
+
+    /// Draws a hybrid model's shots from `rng` on (nothing to do for a model without a circuit).
+    pub fn set_shots_rng(&mut self, rng: Rng) {
+        if let Head::Hybrid { pqc, .. } = &mut self.head {
+            pqc.set_shots_rng(rng);
+        }
+    }
+
     /// The circuit of a hybrid model.
     pub fn circuit(&self) -> Option<&Circuit> {
         match &self.head {

@@ -12,7 +12,7 @@
 use crate::config::TrainConfig;
 use crate::logs::{read_columns, truncate_tables, Logs};
 use crate::persist::{self, MODEL_FILE, REPLAY_FILE, STATE_FILE};
-use crate::state::{Counters, Interval, RunState, StateLayout, RECENT_RETURNS};
+use crate::state::{Counters, Interval, RunState, ShotsRngs, StateLayout, RECENT_RETURNS};
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use qrl_atari::AtariEnv;
@@ -411,6 +411,10 @@ impl Run {
             env: self.env.save_state(),
             stack: self.stack.clone(),
             replay_saved: self.config.save_replay,
+            shots: self.config.measurement().shots.and_then(|_| {
+                let (online, target) = (self.learner.online.shots_rng()?, self.learner.target.shots_rng()?);
+                Some(ShotsRngs { online: online.clone(), target: target.clone() })
+            }),
         };
         state.encode(&self.state_layout(self.counters.step))
     }
@@ -433,6 +437,10 @@ impl Run {
         let replay = self.read_replay(dir, &state)?;
 
         self.install_online(online)?;
+        if let Some(shots) = state.shots {
+            self.learner.online.set_shots_rng(shots.online);
+            self.learner.target.set_shots_rng(shots.target);
+        }
         self.learner.adam.step = state.adam_step;
         self.learner.adam.m = state.adam_m;
         self.learner.adam.v = state.adam_v;
@@ -504,8 +512,7 @@ impl Run {
     /// episode count and the recent returns come from `episodes.csv`, cut back to the step.
     /// Makes `online`, read from a checkpoint, the online network, measured as the run's config
     /// says (a checkpoint's network is exact): under noise it trains under noise on from here too.
-    /// Its shots are drawn afresh from the run's seed, so a run under shots goes on, but not
-    /// exactly as it would have without the stop.
+    /// Its shots are drawn afresh from the run's seed, unless the state kept where they were.
     fn install_online(&mut self, mut online: QNetwork) -> Result<()> {
         online.set_measurement(self.config.measurement(), self.config.seed)?;
         self.learner.online = online;

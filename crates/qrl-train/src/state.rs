@@ -5,8 +5,8 @@
 //! (`target.NAME`) as f32 tensors of each parameter's shape; the environment (`env.emulator`,
 //! `env.previous_screen`, `env.screen`, `env.frame`) and the frame stack (`stack`) as u8 vectors;
 //! and one metadata key, `qrl.trainer`, whose JSON holds the counters, the random generators,
-//! Adam's step, the environment's lives, a CRC32 of the emulator bytes and the part of the next
-//! `train.csv` row gathered so far.
+//! Adam's step, the environment's lives, a CRC32 of the emulator bytes, the part of the next
+//! `train.csv` row gathered so far and, under shots, the generators each network draws them from.
 //!
 //! Decoding checks every tensor's dtype, shape and values and every metadata field against the
 //! run it is to continue, and the environment through [`EnvState::new`], before anything reaches
@@ -86,6 +86,17 @@ struct StateMeta {
     /// Absent from checkpoints written before a run could stop between rows.
     #[serde(default)]
     interval: Interval,
+    /// Only for a run under shots (absent from checkpoints written before they were kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    shots: Option<ShotsRngs>,
+}
+
+/// The generators the online and the target network draw their shots from, for a hybrid model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShotsRngs {
+    pub online: Rng,
+    pub target: Rng,
 }
 
 /// The run a state must belong to: its game, its model's parameters (names and shapes, in the
@@ -113,6 +124,8 @@ pub struct RunState {
     pub stack: FrameStack,
     /// Whether the run keeps its replay memory with its newest checkpoint.
     pub replay_saved: bool,
+    /// None in a state written before they were kept: the resumed run then draws its shots afresh.
+    pub shots: Option<ShotsRngs>,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -162,6 +175,7 @@ impl RunState {
             emulator_crc32: crc32fast::hash(&env.emulator),
             replay_saved: self.replay_saved,
             interval: self.interval.clone(),
+            shots: self.shots.clone(),
         };
         let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
         for (i, (name, shape)) in layout.params.iter().enumerate() {
@@ -276,6 +290,7 @@ impl RunState {
             env,
             stack,
             replay_saved: meta.replay_saved,
+            shots: meta.shots,
         })
     }
 }

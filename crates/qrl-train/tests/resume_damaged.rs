@@ -340,6 +340,7 @@ fn the_state_fuzz_seed_is_a_state_the_decoder_accepts() {
             stack: qrl_core::observation::FrameStack::new(env.frame()),
             env: env.save_state(),
             replay_saved: true,
+            shots: None,
         };
         std::fs::write(&path, state.encode(&layout)).unwrap();
     }

@@ -160,20 +160,24 @@ fn a_resumed_run_continues_exactly_and_a_seed_reproduces() {
     assert_eq!((greedy["cut"].as_u64(), greedy["max_steps"].as_u64()), (Some(2), Some(200)), "{greedy}");
 }
 
-/// A run under hardware noise resumed from its checkpoint trains under that noise on: without
-/// shots the density matrix is exact, so it ends with the very weights of a run that never stopped.
+/// A run under hardware noise, and one under noise and shots, resumed from a checkpoint train
+/// under them on, each network's shots drawn on from where they were: each ends with the very
+/// weights of a run that never stopped.
 #[test]
-fn a_run_under_noise_resumes_under_it_exactly() {
+fn a_run_under_noise_and_shots_resumes_under_them_exactly() {
     let root = tempfile::tempdir().unwrap();
-    let (whole, stopped) = (root.path().join("whole"), root.path().join("stopped"));
-    for (dir, steps) in [(&whole, "1500"), (&stopped, "600")] {
-        let noise = ["--noise", "0.001,0.01,0.0003,0.01", "--seed", "5", "--steps", steps, "--out", dir.to_str().unwrap()];
-        ok(train(&[&SMALL[..], &noise].concat()));
+    for measurement in [&["--noise", "0.001,0.01,0.0003,0.01"][..], &["--noise", "0.001,0.01,0.0003,0.01", "--shots", "100"]] {
+        let (whole, stopped) =
+            (root.path().join(format!("whole{}", measurement.len())), root.path().join(format!("stopped{}", measurement.len())));
+        for (dir, steps) in [(&whole, "900"), (&stopped, "500")] {
+            let run = ["--seed", "5", "--steps", steps, "--out", dir.to_str().unwrap()];
+            ok(train(&[&SMALL[..], measurement, &run].concat()));
+        }
+        ok(train(&["--resume", stopped.to_str().unwrap(), "--steps", "900", "--quiet"]));
+        assert_eq!(train_rows(&stopped), train_rows(&whole), "{measurement:?}: the same losses and Q-values after the resume");
+        let model = |d: &Path| std::fs::read(d.join("checkpoints/latest/model.safetensors")).unwrap();
+        assert!(model(&stopped) == model(&whole), "{measurement:?}: the resumed run ends with the very same weights");
     }
-    ok(train(&["--resume", stopped.to_str().unwrap(), "--steps", "1500", "--quiet"]));
-    assert_eq!(train_rows(&stopped), train_rows(&whole), "the same losses and Q-values after the resume");
-    let model = |d: &Path| std::fs::read(d.join("checkpoints/latest/model.safetensors")).unwrap();
-    assert!(model(&stopped) == model(&whole), "the resumed run ends with the very same weights");
 }
 
 #[test]
