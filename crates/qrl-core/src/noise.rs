@@ -24,9 +24,7 @@
 //! estimates that sampling each qubit's marginal alone would lose. As ⟨Z_i⟩ needs only how many
 //! of qubit i's bits read 1, the flips are drawn as counts, by geometric gaps between them.
 
-use crate::circuit::{
-    for_each_pair, negate_where, parameter_shift_vjp, rotate, z_weight, Angle, Axis, Circuit, CircuitError, Gate, Jacobians,
-};
+use crate::circuit::{for_each_pair, parameter_shift_vjp, rotate, z_weight, Angle, Axis, Circuit, CircuitError, Gate, Jacobians};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -129,20 +127,18 @@ impl DensityMatrix {
                     keep(&rho);
                     rho.depolarize_and_damp(qubit, noise.depolarizing, noise.amplitude_damping);
                 }
-                Gate::Cz { control, target } if noise.depolarizing_2q == 0.0 && noise.amplitude_damping == 0.0 => {
-                    let both = (1 << control) | (1 << target);
-                    negate_where(both << n, batch, &mut rho.re, &mut rho.im);
-                    negate_where(both, batch, &mut rho.re, &mut rho.im);
-                }
                 // The gate and the three channels after it act on the same 4x4 blocks: one pass
                 // over them does each one's operations, entry by entry, in the same order.
                 Gate::Cz { control, target } => {
                     trace.resize(batch, 0.0);
+                    let (gamma, damp) = (noise.amplitude_damping, depolarize_and_damp_block(0.0, noise.amplitude_damping));
                     rho.map_pair_blocks(control, target, |x| {
                         cz_block(x);
                         depolarize_pair_block(x, noise.depolarizing_2q, &mut trace);
-                        damp_pair_block(x, 0, noise.amplitude_damping);
-                        damp_pair_block(x, 1, noise.amplitude_damping);
+                        if gamma != 0.0 {
+                            map_pair_qubit(x, 0, &damp);
+                            map_pair_qubit(x, 1, &damp);
+                        }
                     })
                 }
             }
@@ -189,18 +185,12 @@ impl DensityMatrix {
     }
 
     /// The adjoint (Heisenberg picture) of [`DensityMatrix::depolarize_and_damp`], for an
-    /// observable: damping's adjoint [[a, k b], [k c, (1-gamma) d + gamma a]], then depolarising,
-    /// which is its own.
+    /// observable ([`depolarize_and_damp_adjoint_block`]).
     fn depolarize_and_damp_adjoint(&mut self, q: usize, p: f64, gamma: f64) {
         if p == 0.0 && gamma == 0.0 {
             return;
         }
-        let (keep, mix, shrink) = (1.0 - 2.0 * p / 3.0, 2.0 * p / 3.0, 1.0 - 4.0 * p / 3.0);
-        let k = (1.0 - gamma).sqrt();
-        self.map_blocks(q, |[a, b, c, d]| {
-            let d = (1.0 - gamma) * d + gamma * a;
-            [keep * a + mix * d, shrink * k * b, shrink * k * c, keep * d + mix * a]
-        });
+        self.map_blocks(q, depolarize_and_damp_adjoint_block(p, gamma));
     }
 
     /// Applies `f` to every 4x4 block of qubits (qa, qb), to the real and the imaginary parts
@@ -488,14 +478,18 @@ pub fn adjoint_backward(
                 rotate(axis, qubit + n, entries, batch, &cos, &sin, &mut lambda.re, &mut lambda.im);
                 rotate(axis, qubit, entries, batch, &cos, &sin_conj, &mut lambda.re, &mut lambda.im);
             }
+            // The forward pass's gate and channels, each its adjoint, in the reverse order.
             Gate::Cz { control, target } => {
-                lambda.depolarize_and_damp_adjoint(target, 0.0, noise.amplitude_damping);
-                lambda.depolarize_and_damp_adjoint(control, 0.0, noise.amplitude_damping);
                 trace.resize(batch, 0.0);
-                lambda.map_pair_blocks(control, target, |x| depolarize_pair_block(x, noise.depolarizing_2q, &mut trace));
-                let both = (1 << control) | (1 << target);
-                negate_where(both << n, batch, &mut lambda.re, &mut lambda.im);
-                negate_where(both, batch, &mut lambda.re, &mut lambda.im);
+                let (gamma, damp) = (noise.amplitude_damping, depolarize_and_damp_adjoint_block(0.0, noise.amplitude_damping));
+                lambda.map_pair_blocks(control, target, |x| {
+                    if gamma != 0.0 {
+                        map_pair_qubit(x, 1, &damp);
+                        map_pair_qubit(x, 0, &damp);
+                    }
+                    depolarize_pair_block(x, noise.depolarizing_2q, &mut trace);
+                    cz_block(x);
+                })
             }
         }
     }
@@ -543,20 +537,27 @@ fn depolarize_and_damp_block(p: f64, gamma: f64) -> impl Fn([f64; 4]) -> [f64; 4
     }
 }
 
-/// Amplitude damping with gamma on one qubit of a 4x4 block (`bit` 0: the block's first qubit, 1:
-/// its second).
-fn damp_pair_block(x: &mut [&mut [f64]; 16], bit: usize, gamma: f64) {
-    if gamma == 0.0 {
-        return;
+/// The adjoint of [`depolarize_and_damp_block`], for an observable: damping's adjoint
+/// [[a, k b], [k c, (1-gamma) d + gamma a]], then depolarising, which is its own.
+fn depolarize_and_damp_adjoint_block(p: f64, gamma: f64) -> impl Fn([f64; 4]) -> [f64; 4] {
+    let (keep, mix, shrink) = (1.0 - 2.0 * p / 3.0, 2.0 * p / 3.0, 1.0 - 4.0 * p / 3.0);
+    let k = (1.0 - gamma).sqrt();
+    move |[a, b, c, d]| {
+        let d = (1.0 - gamma) * d + gamma * a;
+        [keep * a + mix * d, shrink * k * b, shrink * k * c, keep * d + mix * a]
     }
-    let damp = depolarize_and_damp_block(0.0, gamma);
+}
+
+/// Applies `f`, a map of one qubit's 2x2 blocks, to that qubit of a 4x4 block (`bit` 0: the
+/// block's first qubit, 1: its second).
+fn map_pair_qubit(x: &mut [&mut [f64]; 16], bit: usize, f: &impl Fn([f64; 4]) -> [f64; 4]) {
     let m = 1 << bit;
     for r in (0..4).filter(|r| r & m == 0) {
         for c in (0..4).filter(|c| c & m == 0) {
             let at = [4 * r + c, 4 * r + (c | m), 4 * (r | m) + c, 4 * (r | m) + (c | m)];
             let [a, b, c, d] = x.get_disjoint_mut(at).expect("a block's four entries are distinct");
             for (((a, b), c), d) in a.iter_mut().zip(b.iter_mut()).zip(c.iter_mut()).zip(d.iter_mut()) {
-                [*a, *b, *c, *d] = damp([*a, *b, *c, *d]);
+                [*a, *b, *c, *d] = f([*a, *b, *c, *d]);
             }
         }
     }

@@ -246,6 +246,9 @@ fn steps_analysed_ahead_show_what_their_observations_give() {
     // The head run again (the shots' spread) leaves the shown step's numbers to be made anew.
     model.q_draws(3).unwrap();
     check(&mut model, &mut replay, &mut plain, 8);
+    // So does a Q-value surface, whose head pass leaves other features' expectations behind.
+    model.q_surface(&[0.5; 7 * 7 * 64], 0, 1, -1.0, 1.0, 4).unwrap();
+    check(&mut model, &mut replay, &mut plain, 8);
     assert!(model.analyze_ahead(&mut replay).unwrap());
     check(&mut model, &mut replay, &mut plain, 9);
     check(&mut model, &mut replay, &mut plain, last);
