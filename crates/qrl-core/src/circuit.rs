@@ -501,16 +501,38 @@ pub(crate) fn parameter_shift_vjp<E: Send, S: Default + Send>(
     let mut results: Vec<Result<(), E>> = (0..2 * angles).map(|_| Ok(())).collect();
     let runs = outputs.chunks_mut(batch * n).zip(results.iter_mut()).enumerate();
     crate::parallel::for_each(runs, scratch, |(shift, (out, result)), scratch| {
-        let (angle, by) = (shift / 2, if shift % 2 == 0 { FRAC_PI_2 } else { -FRAC_PI_2 });
-        let (mut theta, mut inputs) = (theta.to_vec(), inputs.to_vec());
-        if angle < theta.len() {
-            theta[angle] += by;
-        } else {
-            inputs.iter_mut().skip(angle - theta.len()).step_by(nl).for_each(|x| *x += by);
-        }
+        let (theta, inputs) = shifted_angles(theta, inputs, nl, shift);
         *result = forward(shift, &theta, &inputs, out, scratch);
     });
     results.into_iter().collect::<Result<(), E>>()?;
+    shift_rule_vjp(n, nl, batch, grad_out, &outputs, grad_theta, grad_inputs);
+    Ok(())
+}
+
+/// The angles of the parameter-shift rule's `shift`th circuit: angle a (the theta's, then the
+/// inputs', each input of every sample at once) shifted by +pi/2 in the (2a)th, by -pi/2 in the
+/// (2a+1)th.
+pub(crate) fn shifted_angles(theta: &[f64], inputs: &[f64], num_inputs: usize, shift: usize) -> (Vec<f64>, Vec<f64>) {
+    let (angle, by) = (shift / 2, if shift.is_multiple_of(2) { FRAC_PI_2 } else { -FRAC_PI_2 });
+    let (mut theta, mut inputs) = (theta.to_vec(), inputs.to_vec());
+    match angle.checked_sub(theta.len()) {
+        None => theta[angle] += by,
+        Some(k) => inputs.iter_mut().skip(k).step_by(num_inputs).for_each(|x| *x += by),
+    }
+    (theta, inputs)
+}
+
+/// The parameter-shift rule's vector-Jacobian product from the ⟨Z⟩ of its shifted circuits:
+/// `outputs` holds `batch` rows of n for each, in the order of [`shifted_angles`].
+pub(crate) fn shift_rule_vjp(
+    n: usize,
+    nl: usize,
+    batch: usize,
+    grad_out: &[f64],
+    outputs: &[f64],
+    grad_theta: &mut [f64],
+    grad_inputs: &mut [f64],
+) {
     // Sample s's share of angle a's product: sum_i g_si (plus_si - minus_si) / 2.
     let weighted = |angle: usize, s: usize| -> f64 {
         let (plus, minus) = outputs[2 * angle * batch * n..].split_at(batch * n);
@@ -521,10 +543,9 @@ pub(crate) fn parameter_shift_vjp<E: Send, S: Default + Send>(
     }
     for k in 0..nl {
         for s in 0..batch {
-            grad_inputs[s * nl + k] = weighted(theta.len() + k, s);
+            grad_inputs[s * nl + k] = weighted(grad_theta.len() + k, s);
         }
     }
-    Ok(())
 }
 
 /// <a| sum_i g_i Z_i |a> for basis state `a`: the observable whose expectation the upstream

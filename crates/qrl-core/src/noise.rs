@@ -24,9 +24,12 @@
 //! estimates that sampling each qubit's marginal alone would lose. As ⟨Z_i⟩ needs only how many
 //! of qubit i's bits read 1, the flips are drawn as counts, by geometric gaps between them.
 
-use crate::circuit::{for_each_pair, parameter_shift_vjp, rotate, z_weight, Angle, Axis, Circuit, CircuitError, Gate, Jacobians};
+use crate::circuit::{
+    for_each_pair, rotate, shift_rule_vjp, shifted_angles, z_weight, Angle, Axis, Circuit, CircuitError, Gate, Jacobians,
+};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
+use std::f64::consts::FRAC_PI_4;
 
 /// Largest circuit the density matrix simulates: 10 qubits is a 2^20-entry matrix per sample.
 pub const MAX_NOISY_QUBITS: usize = 10;
@@ -113,37 +116,62 @@ impl DensityMatrix {
         let entries = circuit.dim() * circuit.dim();
         let mut rho = Self { qubits: n, batch, re: vec![0.0; entries * batch], im: vec![0.0; entries * batch] };
         rho.re[..batch].fill(1.0); // |0…0><0…0|
-        let (mut cos, mut sin, mut sin_conj, mut trace) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut cos, mut sin, mut scratch) = (Vec::new(), Vec::new(), Vec::new());
         for gate in circuit.gates() {
             match *gate {
                 Gate::Rotation { axis, qubit, angle } => {
                     circuit.half_angles(angle, theta, inputs, batch, 1.0, &mut cos, &mut sin);
-                    // conj(R_P(a)) is R_P(-a) for the real X and Z; R_Y(a), a real matrix, is its own.
-                    let sign = if axis == Axis::Y { 1.0 } else { -1.0 };
-                    sin_conj.clear();
-                    sin_conj.extend(sin.iter().map(|s| sign * s));
-                    rotate(axis, qubit + n, entries, batch, &cos, &sin, &mut rho.re, &mut rho.im);
-                    rotate(axis, qubit, entries, batch, &cos, &sin_conj, &mut rho.re, &mut rho.im);
+                    rho.conjugate_by_rotation(axis, qubit, &cos, &sin, &mut scratch);
                     keep(&rho);
                     rho.depolarize_and_damp(qubit, noise.depolarizing, noise.amplitude_damping);
                 }
-                // The gate and the three channels after it act on the same 4x4 blocks: one pass
-                // over them does each one's operations, entry by entry, in the same order.
-                Gate::Cz { control, target } => {
-                    trace.resize(batch, 0.0);
-                    let (gamma, damp) = (noise.amplitude_damping, depolarize_and_damp_block(0.0, noise.amplitude_damping));
-                    rho.map_pair_blocks(control, target, |x| {
-                        cz_block(x);
-                        depolarize_pair_block(x, noise.depolarizing_2q, &mut trace);
-                        if gamma != 0.0 {
-                            map_pair_qubit(x, 0, &damp);
-                            map_pair_qubit(x, 1, &damp);
-                        }
-                    })
-                }
+                Gate::Cz { control, target } => rho.cz_and_channels(control, target, noise, &mut scratch),
             }
         }
         Ok(rho)
+    }
+
+    /// rho -> U rho U† for U = R_axis on `qubit` (per-sample half angles `cos`, `sin`): U on the
+    /// row bit and conj(U) on the column bit. `scratch` is room for the batch.
+    fn conjugate_by_rotation(&mut self, axis: Axis, qubit: usize, cos: &[f64], sin: &[f64], scratch: &mut Vec<f64>) {
+        let (n, entries, batch) = (self.qubits, self.dim() * self.dim(), self.batch);
+        // conj(R_P(a)) is R_P(-a) for the real X and Z; R_Y(a), a real matrix, is its own.
+        let sign = if axis == Axis::Y { 1.0 } else { -1.0 };
+        scratch.clear();
+        scratch.extend(sin.iter().map(|s| sign * s));
+        rotate(axis, qubit + n, entries, batch, cos, sin, &mut self.re, &mut self.im);
+        rotate(axis, qubit, entries, batch, cos, scratch, &mut self.re, &mut self.im);
+    }
+
+    /// CZ(control, target), then the two-qubit depolarising and each qubit's damping after it.
+    /// They act on the same 4x4 blocks: one pass over them does each one's operations, entry by
+    /// entry, in that order. `trace` is room for the batch.
+    fn cz_and_channels(&mut self, control: usize, target: usize, noise: &Noise, trace: &mut Vec<f64>) {
+        trace.resize(self.batch, 0.0);
+        let (gamma, damp) = (noise.amplitude_damping, depolarize_and_damp_block(0.0, noise.amplitude_damping));
+        self.map_pair_blocks(control, target, |x| {
+            cz_block(x);
+            depolarize_pair_block(x, noise.depolarizing_2q, trace);
+            if gamma != 0.0 {
+                map_pair_qubit(x, 0, &damp);
+                map_pair_qubit(x, 1, &damp);
+            }
+        })
+    }
+
+    /// The adjoint of [`DensityMatrix::cz_and_channels`], for an observable: each map's adjoint,
+    /// in the reverse order.
+    fn cz_and_channels_adjoint(&mut self, control: usize, target: usize, noise: &Noise, trace: &mut Vec<f64>) {
+        trace.resize(self.batch, 0.0);
+        let (gamma, damp) = (noise.amplitude_damping, depolarize_and_damp_adjoint_block(0.0, noise.amplitude_damping));
+        self.map_pair_blocks(control, target, |x| {
+            if gamma != 0.0 {
+                map_pair_qubit(x, 1, &damp);
+                map_pair_qubit(x, 0, &damp);
+            }
+            depolarize_pair_block(x, noise.depolarizing_2q, trace);
+            cz_block(x);
+        })
     }
 
     fn dim(&self) -> usize {
@@ -226,14 +254,9 @@ impl DensityMatrix {
     pub fn expectations(&self, readout: f64) -> Vec<f64> {
         let n = self.qubits;
         let mut out = vec![0.0; self.batch * n];
-        for s in 0..self.batch {
-            for (a, p) in self.probabilities(s).into_iter().enumerate() {
-                for i in 0..n {
-                    out[s * n + i] += if a >> i & 1 == 0 { p } else { -p };
-                }
-            }
+        for (s, out) in out.chunks_mut(n).enumerate() {
+            exact_z(&self.probabilities(s), readout, out);
         }
-        out.iter_mut().for_each(|z| *z *= 1.0 - 2.0 * readout);
         out
     }
 
@@ -263,29 +286,46 @@ impl DensityMatrix {
         }
         let n = self.qubits;
         let mut out = vec![0.0; self.batch * n];
-        let mut counts = vec![0usize; 1 << n];
-        for s in 0..self.batch {
-            let mut cumulative = self.probabilities(s);
-            let mut total = 0.0;
-            for p in cumulative.iter_mut() {
-                total += *p;
-                *p = total;
-            }
-            counts.fill(0);
-            for _ in 0..shots {
-                let u = rng.uniform() * total;
-                // The first outcome whose cumulative probability passes u: as the sums never fall,
-                // the count of those at or below u, which runs without a branch to mispredict.
-                let below = cumulative.iter().filter(|&&c| c <= u).count();
-                counts[below.min(cumulative.len() - 1)] += 1;
-            }
-            for i in 0..n {
-                let ones: usize = counts.iter().enumerate().filter(|(outcome, _)| outcome >> i & 1 == 1).map(|(_, &c)| c).sum();
-                let read_ones = read_ones(ones, shots, readout, rng);
-                out[s * n + i] = (shots as f64 - 2.0 * read_ones as f64) / shots as f64;
-            }
+        for (s, out) in out.chunks_mut(n).enumerate() {
+            sampled_z(&self.probabilities(s), shots, readout, rng, out);
         }
         Ok(out)
+    }
+}
+
+/// The exact ⟨Z_i⟩ of one sample (`out`, n of them) from its outcome probabilities, under
+/// readout error r: each is (1 - 2r) times its value without.
+fn exact_z(probabilities: &[f64], readout: f64, out: &mut [f64]) {
+    out.fill(0.0);
+    for (a, &p) in probabilities.iter().enumerate() {
+        for (i, z) in out.iter_mut().enumerate() {
+            *z += if a >> i & 1 == 0 { p } else { -p };
+        }
+    }
+    out.iter_mut().for_each(|z| *z *= 1.0 - 2.0 * readout);
+}
+
+/// ⟨Z_i⟩ of one sample (`out`, n of them) estimated from `shots` joint measurements of its outcome
+/// probabilities, readout errors drawn per bit, all from `rng`.
+fn sampled_z(probabilities: &[f64], shots: usize, readout: f64, rng: &mut Rng, out: &mut [f64]) {
+    let mut cumulative = probabilities.to_vec();
+    let mut total = 0.0;
+    for p in cumulative.iter_mut() {
+        total += *p;
+        *p = total;
+    }
+    let mut counts = vec![0usize; cumulative.len()];
+    for _ in 0..shots {
+        let u = rng.uniform() * total;
+        // The first outcome whose cumulative probability passes u: as the sums never fall, the
+        // count of those at or below u, which runs without a branch to mispredict.
+        let below = cumulative.iter().filter(|&&c| c <= u).count();
+        counts[below.min(cumulative.len() - 1)] += 1;
+    }
+    for (i, z) in out.iter_mut().enumerate() {
+        let ones: usize = counts.iter().enumerate().filter(|(outcome, _)| outcome >> i & 1 == 1).map(|(_, &c)| c).sum();
+        let read_ones = read_ones(ones, shots, readout, rng);
+        *z = (shots as f64 - 2.0 * read_ones as f64) / shots as f64;
     }
 }
 
@@ -416,14 +456,181 @@ impl Measurement {
         grad_inputs: &mut [f64],
     ) -> Result<(), NoiseError> {
         circuit.check_backward(theta, inputs, batch, grad_out, grad_theta, grad_inputs)?;
-        let (n, nl) = (circuit.qubits(), circuit.num_inputs());
+        self.validate()?;
+        let (n, nl, dim) = (circuit.qubits(), circuit.num_inputs(), circuit.dim());
+        if batch == 0 {
+            grad_theta.fill(0.0); // a sum over no samples
+            return Ok(());
+        }
+        let probabilities = shifted_probabilities(circuit, theta, inputs, batch, &self.noise)?;
         // Each shifted circuit draws its shots from a generator of its own, seeded from `rng` in the
-        // circuits' order, so the estimates do not depend on which thread runs which circuit.
+        // circuits' order, so the estimates do not depend on which thread reads which circuit.
         let seeds: Vec<u64> = (0..2 * (theta.len() + nl)).map(|_| rng.next_u64()).collect();
-        let forward = |shift: usize, t: &[f64], x: &[f64], out: &mut [f64], _: &mut ()| {
-            self.forward(circuit, t, x, batch, &mut Rng::seed(seeds[shift]), out)
-        };
-        parameter_shift_vjp(n, nl, theta, inputs, batch, grad_out, grad_theta, grad_inputs, &mut Vec::new(), forward)
+        let mut outputs = vec![0.0; seeds.len() * batch * n];
+        let circuits = outputs.chunks_mut(batch * n).zip(probabilities.chunks(batch * dim)).zip(&seeds);
+        crate::parallel::for_each(circuits, &mut Vec::<()>::new(), |((out, probabilities), &seed), _| {
+            let (samples, mut rng) = (out.chunks_mut(n).zip(probabilities.chunks(dim)), Rng::seed(seed));
+            for (out, probabilities) in samples {
+                match self.shots {
+                    None => exact_z(probabilities, self.noise.readout, out),
+                    Some(shots) => sampled_z(probabilities, shots, self.noise.readout, &mut rng, out),
+                }
+            }
+        });
+        shift_rule_vjp(n, nl, batch, grad_out, &outputs, grad_theta, grad_inputs);
+        Ok(())
+    }
+}
+
+/// The outcome probabilities of every circuit of the parameter-shift rule under `noise`, in the
+/// order of [`shifted_angles`], each `batch` rows of 2^n (`batch` at least 1). Up to
+/// [`MAX_HEISENBERG_QUBITS`] they come from the Heisenberg picture
+/// ([`shifted_probabilities_heisenberg`]), about 2^n + 1 passes, fewer than the 14n or more
+/// shifted circuits (n qubits, a layer at least); beyond, its 2^n observables outgrow memory and
+/// each circuit is run.
+fn shifted_probabilities(circuit: &Circuit, theta: &[f64], inputs: &[f64], batch: usize, noise: &Noise) -> Result<Vec<f64>, NoiseError> {
+    if circuit.qubits() <= MAX_HEISENBERG_QUBITS {
+        shifted_probabilities_heisenberg(circuit, theta, inputs, batch, noise)
+    } else {
+        shifted_probabilities_by_runs(circuit, theta, inputs, batch, noise)
+    }
+}
+
+/// Largest circuit whose shifted circuits' probabilities come from the Heisenberg picture: its
+/// 2^n observables of a piece of samples are 8^n x SHIFT_CHUNK complex entries (32 MiB at 6 qubits).
+const MAX_HEISENBERG_QUBITS: usize = 6;
+
+/// [`shifted_probabilities`] by running each shifted circuit on the density matrix.
+fn shifted_probabilities_by_runs(
+    circuit: &Circuit,
+    theta: &[f64],
+    inputs: &[f64],
+    batch: usize,
+    noise: &Noise,
+) -> Result<Vec<f64>, NoiseError> {
+    let (nl, dim) = (circuit.num_inputs(), circuit.dim());
+    let circuits = 2 * (theta.len() + nl);
+    let (mut out, mut results) = (vec![0.0; circuits * batch * dim], vec![Ok(()); circuits]);
+    let circuits = out.chunks_mut(batch * dim).zip(results.iter_mut()).enumerate();
+    crate::parallel::for_each(circuits, &mut Vec::<()>::new(), |(shift, (rows, result)), _| {
+        let (theta, inputs) = shifted_angles(theta, inputs, nl, shift);
+        *result = DensityMatrix::run(circuit, &theta, &inputs, batch, noise).map(|rho| {
+            rows.chunks_mut(dim).enumerate().for_each(|(s, row)| row.copy_from_slice(&rho.probabilities(s)));
+        });
+    });
+    results.into_iter().collect::<Result<(), NoiseError>>()?;
+    Ok(out)
+}
+
+/// Samples per piece of [`shifted_probabilities_heisenberg`]' work: its outcome observables
+/// (2^n matrices per sample) then stay within a core's cache at 4 qubits.
+const SHIFT_CHUNK: usize = 8;
+
+/// [`shifted_probabilities`] in the Heisenberg picture: outcome a's projector is walked back
+/// through the circuit, all 2^n of them at once, by the adjoint of every channel and gate, as
+/// [`adjoint_backward`] walks back its observable; at a rotation R(t) whose unitary left the
+/// state sigma, the circuit with t shifted by s leaves R(s) sigma R(s)† there (rotations about one
+/// axis compose), and outcome a's probability in it is Tr(Lambda_a R(s) sigma R(s)†), Lambda_a the
+/// projector walked back to just after the rotation. So a forward and 2^n backward passes give
+/// every shifted circuit's probabilities, not a pass each.
+fn shifted_probabilities_heisenberg(
+    circuit: &Circuit,
+    theta: &[f64],
+    inputs: &[f64],
+    batch: usize,
+    noise: &Noise,
+) -> Result<Vec<f64>, NoiseError> {
+    let (nl, dim) = (circuit.num_inputs(), circuit.dim());
+    let circuits = 2 * (theta.len() + nl);
+    // Each piece of samples on its own, every circuit's rows for its samples; then put together.
+    // The last piece is filled up with samples of zeros, whose rows are left out.
+    let pieces: Vec<usize> = (0..batch).step_by(SHIFT_CHUNK).collect();
+    let mut results: Vec<Result<Vec<f64>, NoiseError>> = pieces.iter().map(|_| Ok(Vec::new())).collect();
+    crate::parallel::for_each(pieces.iter().zip(results.iter_mut()), &mut Vec::<()>::new(), |(&first, result), _| {
+        let mut piece = inputs[first * nl..(first + SHIFT_CHUNK).min(batch) * nl].to_vec();
+        piece.resize(SHIFT_CHUNK * nl, 0.0);
+        *result = shifted_probabilities_of(circuit, theta, &piece, noise);
+    });
+    let mut out = vec![0.0; circuits * batch * dim];
+    for (&first, piece) in pieces.iter().zip(results) {
+        let size = SHIFT_CHUNK.min(batch - first);
+        for (circuit_rows, piece_rows) in out.chunks_mut(batch * dim).zip(piece?.chunks(SHIFT_CHUNK * dim)) {
+            circuit_rows[first * dim..(first + size) * dim].copy_from_slice(&piece_rows[..size * dim]);
+        }
+    }
+    Ok(out)
+}
+
+/// [`shifted_probabilities_heisenberg`] of one piece of [`SHIFT_CHUNK`] samples.
+fn shifted_probabilities_of(circuit: &Circuit, theta: &[f64], inputs: &[f64], noise: &Noise) -> Result<Vec<f64>, NoiseError> {
+    let (n, dim, batch) = (circuit.qubits(), circuit.dim(), SHIFT_CHUNK);
+    let mut kept = Vec::new();
+    let rho = DensityMatrix::run_keeping(circuit, theta, inputs, batch, noise, |sigma| kept.push(sigma.clone()))?;
+    // The projectors, sample-innermost: observable a of sample s is "sample" a * batch + s.
+    let observables = dim * batch;
+    let mut lambda = DensityMatrix { qubits: n, batch: observables, re: vec![0.0; rho.re.len() * dim], im: vec![0.0; rho.im.len() * dim] };
+    for a in 0..dim {
+        let at = (a * dim + a) * observables + a * batch;
+        lambda.re[at..at + batch].fill(1.0);
+    }
+    let mut out = vec![0.0; 2 * (theta.len() + circuit.num_inputs()) * batch * dim];
+    let (mut cos, mut sin, mut tiled_cos, mut tiled_sin, mut scratch) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (quarter_cos, quarter_sin) = (vec![FRAC_PI_4.cos(); batch], vec![FRAC_PI_4.sin(); batch]);
+    let (minus_quarter_sin, mut products) = (vec![-FRAC_PI_4.sin(); batch], vec![0.0; observables]);
+    for gate in circuit.gates().iter().rev() {
+        match *gate {
+            Gate::Rotation { axis, qubit, angle } => {
+                lambda.depolarize_and_damp_adjoint(qubit, noise.depolarizing, noise.amplitude_damping);
+                let sigma = kept.pop().expect("a state kept for every rotation");
+                let index = match angle {
+                    Angle::Theta(j) => j,
+                    Angle::Input(k) => theta.len() + k,
+                };
+                // R(pi/2) sigma R(pi/2)† and R(-pi/2) sigma R(-pi/2)†: half angles of +-pi/4.
+                for (shift, sin) in [&quarter_sin, &minus_quarter_sin].into_iter().enumerate() {
+                    let mut shifted = sigma.clone();
+                    shifted.conjugate_by_rotation(axis, qubit, &quarter_cos, sin, &mut scratch);
+                    trace_products(&lambda, &shifted, &mut products);
+                    let rows = &mut out[(2 * index + shift) * batch * dim..][..batch * dim];
+                    for (a, products) in products.chunks(batch).enumerate() {
+                        products.iter().enumerate().for_each(|(s, &p)| rows[s * dim + a] = p.max(0.0));
+                    }
+                }
+                // Lambda <- U† Lambda U, each sample's half angles for each of its observables.
+                circuit.half_angles(angle, theta, inputs, batch, -1.0, &mut cos, &mut sin);
+                tiled_cos.clear();
+                tiled_sin.clear();
+                for _ in 0..dim {
+                    tiled_cos.extend_from_slice(&cos);
+                    tiled_sin.extend_from_slice(&sin);
+                }
+                lambda.conjugate_by_rotation(axis, qubit, &tiled_cos, &tiled_sin, &mut scratch);
+            }
+            Gate::Cz { control, target } => lambda.cz_and_channels_adjoint(control, target, noise, &mut scratch),
+        }
+    }
+    Ok(out)
+}
+
+/// products[a * batch + s] = Tr(Lambda_a rho_s), `lambda` holding the observables of `rho`'s
+/// samples sample-innermost. Both are Hermitian, so the trace is real, and entry (c, r)'s share
+/// is the conjugate of (r, c)'s: the diagonal and twice the upper triangle's real parts.
+fn trace_products(lambda: &DensityMatrix, rho: &DensityMatrix, products: &mut [f64]) {
+    let (dim, batch, observables) = (rho.dim(), rho.batch, lambda.batch);
+    products.fill(0.0);
+    for r in 0..dim {
+        for c in r..dim {
+            let weight = if r == c { 1.0 } else { 2.0 };
+            // Re(Lambda[r][c] rho[c][r]) = Re(Lambda[r][c] conj(rho[r][c])).
+            let (l, x) = ((r * dim + c) * observables, (r * dim + c) * batch);
+            let (rho_re, rho_im) = (&rho.re[x..x + batch], &rho.im[x..x + batch]);
+            let (lambda_re, lambda_im) = (&lambda.re[l..l + observables], &lambda.im[l..l + observables]);
+            for ((products, lambda_re), lambda_im) in products.chunks_mut(batch).zip(lambda_re.chunks(batch)).zip(lambda_im.chunks(batch)) {
+                for s in 0..batch {
+                    products[s] += weight * (lambda_re[s] * rho_re[s] + lambda_im[s] * rho_im[s]);
+                }
+            }
+        }
     }
 }
 
@@ -457,8 +664,7 @@ pub fn adjoint_backward(
         }
     }
     grad_theta.fill(0.0);
-    let entries = dim * dim;
-    let (mut cos, mut sin, mut sin_conj, mut grad, mut trace) = (Vec::new(), Vec::new(), Vec::new(), vec![0.0; batch], Vec::new());
+    let (mut cos, mut sin, mut grad, mut scratch) = (Vec::new(), Vec::new(), vec![0.0; batch], Vec::new());
     let lambda = &mut observable;
     for gate in circuit.gates().iter().rev() {
         match *gate {
@@ -470,27 +676,11 @@ pub fn adjoint_backward(
                     Angle::Theta(j) => grad_theta[j] = grad.iter().sum(),
                     Angle::Input(k) => (0..batch).for_each(|s| grad_inputs[s * nl + k] = grad[s]),
                 }
-                // Lambda <- U† Lambda U: the inverse rotation on rows and its conjugate on columns.
+                // Lambda <- U† Lambda U: the inverse rotation.
                 circuit.half_angles(angle, theta, inputs, batch, -1.0, &mut cos, &mut sin);
-                let sign = if axis == Axis::Y { 1.0 } else { -1.0 };
-                sin_conj.clear();
-                sin_conj.extend(sin.iter().map(|s| sign * s));
-                rotate(axis, qubit + n, entries, batch, &cos, &sin, &mut lambda.re, &mut lambda.im);
-                rotate(axis, qubit, entries, batch, &cos, &sin_conj, &mut lambda.re, &mut lambda.im);
+                lambda.conjugate_by_rotation(axis, qubit, &cos, &sin, &mut scratch);
             }
-            // The forward pass's gate and channels, each its adjoint, in the reverse order.
-            Gate::Cz { control, target } => {
-                trace.resize(batch, 0.0);
-                let (gamma, damp) = (noise.amplitude_damping, depolarize_and_damp_adjoint_block(0.0, noise.amplitude_damping));
-                lambda.map_pair_blocks(control, target, |x| {
-                    if gamma != 0.0 {
-                        map_pair_qubit(x, 1, &damp);
-                        map_pair_qubit(x, 0, &damp);
-                    }
-                    depolarize_pair_block(x, noise.depolarizing_2q, &mut trace);
-                    cz_block(x);
-                })
-            }
+            Gate::Cz { control, target } => lambda.cz_and_channels_adjoint(control, target, noise, &mut scratch),
         }
     }
     Ok(())
@@ -585,5 +775,29 @@ fn trace_lambda_p_sigma_im(lambda: &DensityMatrix, axis: Axis, q: usize, sigma: 
                 *g += lr * pi + li * pr;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The Heisenberg picture's probabilities are those of each shifted circuit run on its own,
+    /// for a batch that leaves the last piece part empty.
+    #[test]
+    fn shifted_probabilities_are_those_of_each_shifted_circuit() {
+        let (circuit, batch) = (Circuit::new(3, 2).unwrap(), SHIFT_CHUNK + 3);
+        let mut rng = Rng::seed(12);
+        let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.range(-3.0, 3.0)).collect();
+        let inputs: Vec<f64> = (0..batch * circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
+        let noise = Noise { depolarizing: 0.02, depolarizing_2q: 0.05, amplitude_damping: 0.03, readout: 0.1 };
+        let heisenberg = shifted_probabilities_heisenberg(&circuit, &theta, &inputs, batch, &noise).unwrap();
+        let runs = shifted_probabilities_by_runs(&circuit, &theta, &inputs, batch, &noise).unwrap();
+        assert_eq!(heisenberg.len(), runs.len());
+        let worst = heisenberg.iter().zip(&runs).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-13, "largest difference {worst:e}");
+        // and they are probabilities, of circuits that differ.
+        assert!(runs.chunks(circuit.dim()).all(|p| (p.iter().sum::<f64>() - 1.0).abs() < 1e-12));
+        assert!(runs[..circuit.dim()] != runs[batch * circuit.dim()..][..circuit.dim()]);
     }
 }

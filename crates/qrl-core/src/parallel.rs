@@ -31,7 +31,8 @@ where
     if scratch.len() < threads {
         scratch.resize_with(threads, S::default);
     }
-    if threads == 1 {
+    // WebAssembly here has no threads: its build leaves the threaded path out altogether.
+    if threads == 1 || cfg!(target_arch = "wasm32") {
         let scratch = &mut scratch[0];
         items.for_each(|item| work(item, scratch));
         return;

@@ -10,6 +10,10 @@ use qrl_core::observation::OBS_LEN;
 use qrl_core::rng::Rng;
 use qrl_core::{linalg, parallel};
 use serde_json::json;
+
+/// The shots of the circuit rows measured as a training run under shots measures them
+/// (Skolik et al.'s setting).
+const TRAINING_SHOTS: usize = 1000;
 use std::time::{Duration, Instant};
 
 #[derive(Args)]
@@ -151,13 +155,21 @@ fn bench_circuit() -> Result<()> {
                 let (mut t, mut x) = (vec![0.0; theta.len()], vec![0.0; one.len()]);
                 exact.backward_parameter_shift(&circuit, &theta, one, 1, &grad_out[..qubits], &mut rng, &mut t, &mut x).unwrap();
             });
+            // What a training run under shots does for each online pass: the batch's estimates
+            // and their parameter-shift gradient, every shifted circuit measured too.
+            let sampled = Measurement { noise, shots: Some(TRAINING_SHOTS) };
+            let shots_forward_backward = median_ms(|| {
+                sampled.forward(&circuit, &theta, &inputs, batch, &mut rng, &mut z).unwrap();
+                sampled.backward(&circuit, &theta, &inputs, batch, &grad_out, &mut rng, &mut grad_theta, &mut grad_inputs).unwrap();
+            });
             let rows = [
-                ("density_matrix_forward", batch, forward),
-                ("density_matrix_forward_backward", batch, forward_backward),
-                ("density_matrix_parameter_shift", 1, shifted),
+                ("density_matrix_forward", batch, None, forward),
+                ("density_matrix_forward_backward", batch, None, forward_backward),
+                ("density_matrix_parameter_shift", 1, None, shifted),
+                ("density_matrix_shots_forward_backward", batch, sampled.shots, shots_forward_backward),
             ];
-            for (name, rows, ms) in rows {
-                let row = json!({"name": name, "noise": setting, "qubits": qubits, "layers": layers, "batch": rows, "ms": round_ms(ms)});
+            for (name, rows, shots, ms) in rows {
+                let row = json!({"name": name, "noise": setting, "shots": shots, "qubits": qubits, "layers": layers, "batch": rows, "ms": round_ms(ms)});
                 println!("{row}");
             }
         }
