@@ -543,27 +543,23 @@ fn shifted_probabilities_heisenberg(
     let (nl, dim) = (circuit.num_inputs(), circuit.dim());
     let circuits = 2 * (theta.len() + nl);
     // Each piece of samples on its own, every circuit's rows for its samples; then put together.
-    // The last piece is filled up with samples of zeros, whose rows are left out.
-    let pieces: Vec<usize> = (0..batch).step_by(SHIFT_CHUNK).collect();
+    let pieces: Vec<(usize, usize)> = (0..batch).step_by(SHIFT_CHUNK).map(|first| (first, SHIFT_CHUNK.min(batch - first))).collect();
     let mut results: Vec<Result<Vec<f64>, NoiseError>> = pieces.iter().map(|_| Ok(Vec::new())).collect();
-    crate::parallel::for_each(pieces.iter().zip(results.iter_mut()), &mut Vec::<()>::new(), |(&first, result), _| {
-        let mut piece = inputs[first * nl..(first + SHIFT_CHUNK).min(batch) * nl].to_vec();
-        piece.resize(SHIFT_CHUNK * nl, 0.0);
-        *result = shifted_probabilities_of(circuit, theta, &piece, noise);
+    crate::parallel::for_each(pieces.iter().zip(results.iter_mut()), &mut Vec::<()>::new(), |(&(first, size), result), _| {
+        *result = shifted_probabilities_of(circuit, theta, &inputs[first * nl..(first + size) * nl], size, noise);
     });
     let mut out = vec![0.0; circuits * batch * dim];
-    for (&first, piece) in pieces.iter().zip(results) {
-        let size = SHIFT_CHUNK.min(batch - first);
-        for (circuit_rows, piece_rows) in out.chunks_mut(batch * dim).zip(piece?.chunks(SHIFT_CHUNK * dim)) {
-            circuit_rows[first * dim..(first + size) * dim].copy_from_slice(&piece_rows[..size * dim]);
+    for (&(first, size), piece) in pieces.iter().zip(results) {
+        for (circuit_rows, piece_rows) in out.chunks_mut(batch * dim).zip(piece?.chunks(size * dim)) {
+            circuit_rows[first * dim..(first + size) * dim].copy_from_slice(piece_rows);
         }
     }
     Ok(out)
 }
 
-/// [`shifted_probabilities_heisenberg`] of one piece of [`SHIFT_CHUNK`] samples.
-fn shifted_probabilities_of(circuit: &Circuit, theta: &[f64], inputs: &[f64], noise: &Noise) -> Result<Vec<f64>, NoiseError> {
-    let (n, dim, batch) = (circuit.qubits(), circuit.dim(), SHIFT_CHUNK);
+/// [`shifted_probabilities_heisenberg`] of one piece of `batch` samples.
+fn shifted_probabilities_of(circuit: &Circuit, theta: &[f64], inputs: &[f64], batch: usize, noise: &Noise) -> Result<Vec<f64>, NoiseError> {
+    let (n, dim) = (circuit.qubits(), circuit.dim());
     let mut kept = Vec::new();
     let rho = DensityMatrix::run_keeping(circuit, theta, inputs, batch, noise, |sigma| kept.push(sigma.clone()))?;
     // The projectors, sample-innermost: observable a of sample s is "sample" a * batch + s.
@@ -783,7 +779,7 @@ mod tests {
     use super::*;
 
     /// The Heisenberg picture's probabilities are those of each shifted circuit run on its own,
-    /// for a batch that leaves the last piece part empty.
+    /// for a batch whose last piece is not a whole one.
     #[test]
     fn shifted_probabilities_are_those_of_each_shifted_circuit() {
         let (circuit, batch) = (Circuit::new(3, 2).unwrap(), SHIFT_CHUNK + 3);
