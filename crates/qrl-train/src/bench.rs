@@ -10,11 +10,11 @@ use qrl_core::observation::OBS_LEN;
 use qrl_core::rng::Rng;
 use qrl_core::{linalg, parallel};
 use serde_json::json;
+use std::time::{Duration, Instant};
 
 /// The shots of the circuit rows measured as a training run under shots measures them
 /// (Skolik et al.'s setting).
 const TRAINING_SHOTS: usize = 1000;
-use std::time::{Duration, Instant};
 
 #[derive(Args)]
 pub struct BenchArgs {
