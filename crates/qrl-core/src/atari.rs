@@ -75,7 +75,7 @@ impl fmt::Display for Game {
 impl std::str::FromStr for Game {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Game::ALL.into_iter().find(|g| g.name() == s.to_lowercase()).ok_or_else(|| format!("unknown game {s:?}: use pong or breakout"))
+        Game::ALL.into_iter().find(|g| g.name().eq_ignore_ascii_case(s)).ok_or_else(|| format!("unknown game {s:?}: use pong or breakout"))
     }
 }
 

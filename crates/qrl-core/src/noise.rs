@@ -496,8 +496,13 @@ fn shifted_probabilities(circuit: &Circuit, theta: &[f64], inputs: &[f64], batch
     }
 }
 
+/// Samples per piece of the density matrix's gradients, which the cores share: a piece's kept
+/// states (and the Heisenberg picture's 2^n observables of it) then stay within a core's cache
+/// at 4 qubits, and its memory is reused from one piece to the next rather than mapped afresh.
+const PIECE: usize = 8;
+
 /// Largest circuit whose shifted circuits' probabilities come from the Heisenberg picture: its
-/// 2^n observables of a piece of samples are 8^n x SHIFT_CHUNK complex entries (32 MiB at 6 qubits).
+/// 2^n observables of a piece of samples are 8^n x PIECE complex entries (32 MiB at 6 qubits).
 const MAX_HEISENBERG_QUBITS: usize = 6;
 
 /// [`shifted_probabilities`] by running each shifted circuit on the density matrix.
@@ -522,10 +527,6 @@ fn shifted_probabilities_by_runs(
     Ok(out)
 }
 
-/// Samples per piece of [`shifted_probabilities_heisenberg`]' work: its outcome observables
-/// (2^n matrices per sample) then stay within a core's cache at 4 qubits.
-const SHIFT_CHUNK: usize = 8;
-
 /// [`shifted_probabilities`] in the Heisenberg picture: outcome a's projector is walked back
 /// through the circuit, all 2^n of them at once, by the adjoint of every channel and gate, as
 /// [`adjoint_backward`] walks back its observable; at a rotation R(t) whose unitary left the
@@ -543,18 +544,30 @@ fn shifted_probabilities_heisenberg(
     let (nl, dim) = (circuit.num_inputs(), circuit.dim());
     let circuits = 2 * (theta.len() + nl);
     // Each piece of samples on its own, every circuit's rows for its samples; then put together.
-    let pieces: Vec<(usize, usize)> = (0..batch).step_by(SHIFT_CHUNK).map(|first| (first, SHIFT_CHUNK.min(batch - first))).collect();
-    let mut results: Vec<Result<Vec<f64>, NoiseError>> = pieces.iter().map(|_| Ok(Vec::new())).collect();
-    crate::parallel::for_each(pieces.iter().zip(results.iter_mut()), &mut Vec::<()>::new(), |(&(first, size), result), _| {
-        *result = shifted_probabilities_of(circuit, theta, &inputs[first * nl..(first + size) * nl], size, noise);
-    });
+    let pieces =
+        by_pieces(batch, &|first, size| shifted_probabilities_of(circuit, theta, &inputs[first * nl..(first + size) * nl], size, noise))?;
     let mut out = vec![0.0; circuits * batch * dim];
-    for (&(first, size), piece) in pieces.iter().zip(results) {
-        for (circuit_rows, piece_rows) in out.chunks_mut(batch * dim).zip(piece?.chunks(size * dim)) {
+    for (first, size, piece) in pieces {
+        for (circuit_rows, piece_rows) in out.chunks_mut(batch * dim).zip(piece.chunks(size * dim)) {
             circuit_rows[first * dim..(first + size) * dim].copy_from_slice(piece_rows);
         }
     }
     Ok(out)
+}
+
+/// What [`by_pieces`] runs for a piece: `work(first sample, size)`. One type for every caller, so
+/// the work is shared out by one compiled function.
+type PieceWork<'a> = dyn Fn(usize, usize) -> Result<Vec<f64>, NoiseError> + Sync + 'a;
+
+/// The batch in pieces of [`PIECE`] samples, each piece's work run on the cores that are free:
+/// each piece's result, in the pieces' order, with where it begins and its size.
+fn by_pieces(batch: usize, work: &PieceWork) -> Result<Vec<(usize, usize, Vec<f64>)>, NoiseError> {
+    let pieces: Vec<(usize, usize)> = (0..batch).step_by(PIECE).map(|first| (first, PIECE.min(batch - first))).collect();
+    let mut results: Vec<Result<Vec<f64>, NoiseError>> = pieces.iter().map(|_| Ok(Vec::new())).collect();
+    crate::parallel::for_each(pieces.iter().zip(results.iter_mut()), &mut Vec::<()>::new(), |(&(first, size), result), _| {
+        *result = work(first, size);
+    });
+    pieces.into_iter().zip(results).map(|((first, size), result)| result.map(|piece| (first, size, piece))).collect()
 }
 
 /// [`shifted_probabilities_heisenberg`] of one piece of `batch` samples.
@@ -635,7 +648,7 @@ fn trace_products(lambda: &DensityMatrix, rho: &DensityMatrix, products: &mut [f
 /// of every channel and gate (the Heisenberg picture), and a rotation about P whose unitary left
 /// the state sigma has derivative Im Tr(Lambda P sigma), Lambda the observable walked back to just
 /// after it: the density-matrix form of the state vector's Im <lambda|P|psi>. The states sigma are
-/// kept from the forward pass (one per rotation), so it costs about two forward passes.
+/// kept from the forward pass (one per rotation), piece by piece of samples ([`PIECE`]).
 #[allow(clippy::too_many_arguments)]
 pub fn adjoint_backward(
     circuit: &Circuit,
@@ -647,8 +660,33 @@ pub fn adjoint_backward(
     grad_theta: &mut [f64],
     grad_inputs: &mut [f64],
 ) -> Result<(), NoiseError> {
-    let (n, nl, dim) = (circuit.qubits(), circuit.num_inputs(), circuit.dim());
     circuit.check_backward(theta, inputs, batch, grad_out, grad_theta, grad_inputs)?;
+    let (n, nl) = (circuit.qubits(), circuit.num_inputs());
+    // Piece by piece of samples, spread over the cores; theta's gradient summed in their order.
+    let pieces = by_pieces(batch, &|first, size| {
+        let (inputs, grad_out) = (&inputs[first * nl..(first + size) * nl], &grad_out[first * n..(first + size) * n]);
+        adjoint_backward_piece(circuit, theta, inputs, size, noise, grad_out)
+    })?;
+    grad_theta.fill(0.0);
+    for (first, size, piece) in pieces {
+        let (piece_theta, piece_inputs) = piece.split_at(theta.len());
+        grad_theta.iter_mut().zip(piece_theta).for_each(|(g, p)| *g += p);
+        grad_inputs[first * nl..(first + size) * nl].copy_from_slice(piece_inputs);
+    }
+    Ok(())
+}
+
+/// [`adjoint_backward`] of one piece of `batch` samples: its share of theta's gradient, then its
+/// inputs' gradients.
+fn adjoint_backward_piece(
+    circuit: &Circuit,
+    theta: &[f64],
+    inputs: &[f64],
+    batch: usize,
+    noise: &Noise,
+    grad_out: &[f64],
+) -> Result<Vec<f64>, NoiseError> {
+    let (n, nl, dim) = (circuit.qubits(), circuit.num_inputs(), circuit.dim());
     let mut kept = Vec::new();
     let mut observable = DensityMatrix::run_keeping(circuit, theta, inputs, batch, noise, |sigma| kept.push(sigma.clone()))?;
     // Lambda = O, diagonal.
@@ -659,7 +697,8 @@ pub fn adjoint_backward(
             observable.re[(a * dim + a) * batch + s] = (1.0 - 2.0 * noise.readout) * z_weight(a, &grad_out[s * n..(s + 1) * n]);
         }
     }
-    grad_theta.fill(0.0);
+    let mut gradients = vec![0.0; theta.len() + batch * nl];
+    let (grad_theta, grad_inputs) = gradients.split_at_mut(theta.len());
     let (mut cos, mut sin, mut grad, mut scratch) = (Vec::new(), Vec::new(), vec![0.0; batch], Vec::new());
     let lambda = &mut observable;
     for gate in circuit.gates().iter().rev() {
@@ -679,7 +718,7 @@ pub fn adjoint_backward(
             Gate::Cz { control, target } => lambda.cz_and_channels_adjoint(control, target, noise, &mut scratch),
         }
     }
-    Ok(())
+    Ok(gradients)
 }
 
 /// CZ on a 4x4 block of its two qubits (see [`DensityMatrix::map_pair_blocks`]): the entries
@@ -763,9 +802,10 @@ fn trace_lambda_p_sigma_im(lambda: &DensityMatrix, axis: Axis, q: usize, sigma: 
                 Axis::Z => (c, if bit { -1.0 } else { 1.0 }, 0.0),
             };
             let (l, x) = ((r * dim + c) * batch, (source * dim + r) * batch);
-            for (s, g) in grad.iter_mut().enumerate() {
-                let (lr, li) = (lambda.re[l + s], lambda.im[l + s]);
-                let (sr, si) = (sigma.re[x + s], sigma.im[x + s]);
+            let (lambda_re, lambda_im) = (&lambda.re[l..l + batch], &lambda.im[l..l + batch]);
+            let (sigma_re, sigma_im) = (&sigma.re[x..x + batch], &sigma.im[x..x + batch]);
+            let terms = grad.iter_mut().zip(lambda_re.iter().zip(lambda_im)).zip(sigma_re.iter().zip(sigma_im));
+            for ((g, (lr, li)), (sr, si)) in terms {
                 // (coef * sigma) = (cr sr - ci si) + i (cr si + ci sr); Im(Lambda * that).
                 let (pr, pi) = (coef_re * sr - coef_im * si, coef_re * si + coef_im * sr);
                 *g += lr * pi + li * pr;
@@ -782,7 +822,7 @@ mod tests {
     /// for a batch whose last piece is not a whole one.
     #[test]
     fn shifted_probabilities_are_those_of_each_shifted_circuit() {
-        let (circuit, batch) = (Circuit::new(3, 2).unwrap(), SHIFT_CHUNK + 3);
+        let (circuit, batch) = (Circuit::new(3, 2).unwrap(), PIECE + 3);
         let mut rng = Rng::seed(12);
         let theta: Vec<f64> = (0..circuit.num_theta()).map(|_| rng.range(-3.0, 3.0)).collect();
         let inputs: Vec<f64> = (0..batch * circuit.num_inputs()).map(|_| rng.range(-3.0, 3.0)).collect();
