@@ -268,7 +268,7 @@ fn a_pqc_layer_under_noise_backpropagates_its_density_matrix_and_shots_repeat_by
 
 #[test]
 fn the_density_matrix_adjoint_equals_parameter_shift_with_every_channel() {
-    let batch = 3;
+    let batch = 11; // more than one piece of samples for each method
     let (circuit, theta, inputs, mut rng) = random_case((4, 3), batch, 21);
     let grad_out: Vec<f64> = (0..batch * 4).map(|_| rng.normal()).collect();
     let settings = [

@@ -504,12 +504,6 @@ impl Run {
         Ok(Some(replay))
     }
 
-    /// Continues from a checkpoint that holds only its weights (`model.safetensors`: what
-    /// `results/` keeps of a long run, so that it outlives its machine). The step is the
-    /// checkpoint's, so the schedules go on from there; the target network is the online one,
-    /// Adam starts again, the random generators are new streams of the seed for this step, the
-    /// game starts a new episode and the replay memory refills before the run learns again. The
-    /// episode count and the recent returns come from `episodes.csv`, cut back to the step.
     /// Makes `online`, read from a checkpoint, the online network, measured as the run's config
     /// says (a checkpoint's network is exact): under noise it trains under noise on from here too.
     /// Its shots are drawn afresh from the run's seed, unless the state kept where they were.
@@ -519,6 +513,12 @@ impl Run {
         Ok(())
     }
 
+    /// Continues from a checkpoint that holds only its weights (`model.safetensors`: what
+    /// `results/` keeps of a long run, so that it outlives its machine). The step is the
+    /// checkpoint's, so the schedules go on from there; the target network is the online one,
+    /// Adam starts again, the random generators are new streams of the seed for this step, the
+    /// game starts a new episode and the replay memory refills before the run learns again. The
+    /// episode count and the recent returns come from `episodes.csv`, cut back to the step.
     fn restart_from_weights(&mut self, dir: &Path, online: QNetwork, step: u64) -> Result<()> {
         let seed = self.config.seed;
         self.install_online(online)?;
