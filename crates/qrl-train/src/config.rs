@@ -112,6 +112,17 @@ impl TrainConfig {
         Measurement { noise: self.noise, shots: (self.shots > 0).then_some(self.shots as usize) }
     }
 
+    /// What the run's figures are grouped by besides its game: the preset, and the noise and
+    /// shots its circuit was read with where not exact (`q-baseline --noise 0.001,0.01,0.0003,0.01
+    /// --shots 1000`), as such a run is not one more seed of the exact preset.
+    pub fn setting(&self) -> String {
+        let measurement = self.measurement();
+        match measurement.is_exact() {
+            true => self.preset.clone(),
+            false => format!("{} {}", self.preset, crate::eval::measurement_flags(&measurement)),
+        }
+    }
+
     pub fn update_config(&self) -> UpdateConfig {
         self.dqn.update_config()
     }

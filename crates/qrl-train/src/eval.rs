@@ -71,6 +71,20 @@ pub fn parse_noise(text: &str) -> Result<Noise, String> {
     Ok(noise)
 }
 
+/// The flags that read the circuit as `measurement` does (`--noise p1,p2,gamma,r --shots N`,
+/// each left out where exact), the inverse of [`MeasurementArgs`].
+pub fn measurement_flags(measurement: &Measurement) -> String {
+    let Noise { depolarizing, depolarizing_2q, amplitude_damping, readout } = measurement.noise;
+    let mut flags = Vec::new();
+    if !measurement.noise.is_noiseless() {
+        flags.push(format!("--noise {depolarizing},{depolarizing_2q},{amplitude_damping},{readout}"));
+    }
+    if let Some(shots) = measurement.shots {
+        flags.push(format!("--shots {shots}"));
+    }
+    flags.join(" ")
+}
+
 impl MeasurementArgs {
     pub fn measurement(&self) -> Measurement {
         Measurement { noise: self.noise.unwrap_or_default(), shots: self.shots }
@@ -135,12 +149,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
         let player = open_player(path, args.epsilon, &args.measurement.measurement(), args.seed)?;
         let trained = player.1.measurement;
         if !trained.is_exact() && args.measurement.measurement().is_exact() {
-            let noise = trained.noise;
-            let (p1, p2, gamma, r) = (noise.depolarizing, noise.depolarizing_2q, noise.amplitude_damping, noise.readout);
-            let shots = trained.shots.map(|n| format!(" --shots {n}")).unwrap_or_default();
             eprintln!(
-                "note: {} was trained on a noisy circuit and is played on the exact one; to play it as it was trained, add --noise {p1},{p2},{gamma},{r}{shots}",
-                path.display()
+                "note: {} was trained on a noisy circuit and is played on the exact one; to play it as it was trained, add {}",
+                path.display(),
+                measurement_flags(&trained)
             );
         }
         players.push((path, player));
@@ -157,8 +169,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
 }
 
 impl EvalArgs {
-    /// `train eval`'s defaults for `episodes` episodes of one checkpoint.
-    pub fn protocol(checkpoint: &Path, episodes: usize) -> EvalArgs {
+    /// `train eval`'s defaults for `episodes` episodes of one checkpoint, its circuit read as
+    /// `measurement` reads it.
+    pub fn protocol(checkpoint: &Path, episodes: usize, measurement: &Measurement) -> EvalArgs {
         EvalArgs {
             checkpoint: vec![checkpoint.to_path_buf()],
             episodes,
@@ -166,7 +179,10 @@ impl EvalArgs {
             seed: 0,
             max_steps: DEFAULT_MAX_STEPS,
             sticky_actions: 0.0,
-            measurement: MeasurementArgs { shots: None, noise: None },
+            measurement: MeasurementArgs {
+                shots: measurement.shots,
+                noise: (!measurement.noise.is_noiseless()).then_some(measurement.noise),
+            },
             json: true,
         }
     }

@@ -1,10 +1,11 @@
-//! `train plot`: the paper's learning-curve figure as PNG. For each setting (game and preset),
-//! the return of every training episode against environment steps, its rolling mean, and
-//! across several runs of one setting the mean of their rolling means with a one-standard-
-//! deviation band. Settings come in the order of the paper's table, coloured as its figures
-//! (the first blue, the second grey), and published curves (`--reference`, e.g. the paper's
-//! own in `results/paper/`) can be drawn under them, dashed. `--latent` draws the other figure
-//! of training the paper shows, the latent features' distributions (see `plot_latent`).
+//! `train plot`: the paper's learning-curve figure as PNG. For each setting (game and preset, and
+//! the noise and shots the circuit was read with where not exact), the return of every training
+//! episode against environment steps, its rolling mean, and across several runs of one setting
+//! the mean of their rolling means with a one-standard-deviation band. Settings come in the order
+//! of the paper's table, coloured as its figures (the first blue, the second grey), and published
+//! curves (`--reference`, e.g. the paper's own in `results/paper/`) can be drawn under them,
+//! dashed. `--latent` draws the other figure of training the paper shows, the latent features'
+//! distributions (see `plot_latent`).
 
 use crate::csv_file::CsvFile;
 use anyhow::{bail, Context, Result};
@@ -135,7 +136,7 @@ fn read_run(dir: &Path) -> Result<Curve> {
         }
     }
     Ok(Curve {
-        setting: format!("{} {}", config.game, config.preset),
+        setting: format!("{} {}", config.game, config.setting()),
         game: config.game.name().into(),
         order: preset_order(&config.preset),
         episodes,

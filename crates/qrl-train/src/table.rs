@@ -1,4 +1,5 @@
-//! `train table DIR`: the paper's table from a sweep's runs. Per game and preset, over the seeds:
+//! `train table DIR`: the paper's table from a sweep's runs. Per game and preset (a run under noise or
+//! shots apart from the exact ones), over the seeds:
 //! the final and the best mean return of 10 training episodes (mean ± std; the best is the highest
 //! `mean_10` the run logged, the final its last), and how many seeds reached the game's learned
 //! threshold; with `--eval N`, also `train eval` of each run's newest checkpoint over N episodes,
@@ -32,8 +33,9 @@ pub struct TableArgs {
     #[arg(long, default_value_t = 40.0)]
     learned_breakout: f64,
     /// Also evaluate each run's newest checkpoint over this many episodes, as `train eval` does by
-    /// default (epsilon 0.01, seed 0), and report the mean return over seeds; each evaluation is
-    /// appended to the run's eval.jsonl, and one already there is not played again
+    /// default (epsilon 0.01, seed 0; the circuit under the noise and shots the run trained with),
+    /// and report the mean return over seeds; each evaluation is appended to the run's
+    /// eval.jsonl, and one already there is not played again
     #[arg(long, value_name = "EPISODES")]
     eval: Option<usize>,
 }
@@ -41,6 +43,7 @@ pub struct TableArgs {
 /// One run's figures.
 struct RunFigures {
     game: Game,
+    /// The preset, with the noise and shots where not exact ([`TrainConfig::setting`])
     preset: String,
     final_mean: f64,
     best_mean: f64,
@@ -79,7 +82,7 @@ fn figures(dir: &Path) -> Result<Option<RunFigures>> {
     }
     let Some(&final_mean) = means.last() else { return Ok(None) };
     let best_mean = means.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    Ok(Some(RunFigures { game: config.game, preset: config.preset, final_mean, best_mean, steps: last_step as u64, eval_mean: None }))
+    Ok(Some(RunFigures { game: config.game, preset: config.setting(), final_mean, best_mean, steps: last_step as u64, eval_mean: None }))
 }
 
 /// The file where a run keeps its evaluations, one `train eval --json` line each.
@@ -87,10 +90,11 @@ const EVALUATIONS: &str = "eval.jsonl";
 
 /// The mean return of `train eval` over `episodes` episodes of the newest checkpoint of `run`,
 /// from its eval.jsonl when an evaluation of that checkpoint under the default protocol is there,
-/// else played now and appended to it. None when the run has no checkpoint.
+/// else played now and appended to it. None when the run has no checkpoint. A run trained under
+/// noise or shots is played under them, as it was trained.
 fn newest_checkpoint_eval(run: &Path, episodes: usize, bar: &ProgressBar) -> Result<Option<f64>> {
     let Some((step, checkpoint)) = persist::newest_checkpoint(run) else { return Ok(None) };
-    let args = EvalArgs::protocol(&checkpoint, episodes);
+    let args = EvalArgs::protocol(&checkpoint, episodes, &TrainConfig::read_run(run)?.measurement());
     let file = run.join(EVALUATIONS);
     let kept = match std::fs::read_to_string(&file) {
         Ok(text) => text,
@@ -202,7 +206,7 @@ pub fn run(args: TableArgs) -> Result<()> {
     println!("\nlearned: the best 10-episode mean reached {} (Pong) or {} (Breakout)", args.learned_pong, args.learned_breakout);
     if let Some(n) = args.eval {
         println!(
-            "evaluated: `train eval` of each run's newest checkpoint, {} at epsilon {}, seed 0 (kept in each run's {EVALUATIONS})",
+            "evaluated: `train eval` of each run's newest checkpoint, {} at epsilon {}, seed 0, its circuit read as the run trained it (kept in each run's {EVALUATIONS})",
             episodes(n),
             eval::POLICY_EPSILON
         );

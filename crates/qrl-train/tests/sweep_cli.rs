@@ -116,10 +116,16 @@ fn local_runs_every_run_and_a_second_call_leaves_finished_runs_alone() {
 /// A run folder with its config and an episodes.csv whose 10-episode means are `means` (one
 /// episode each, from the 10th on).
 fn fake_run(dir: &std::path::Path, game: &str, preset: &str, seed: u64, means: &[f64]) {
+    fake_run_with(dir, game, preset, seed, means, "");
+}
+
+/// [`fake_run`] with config keys (TOML, e.g. `shots = 10`) over the preset's; a run with any is
+/// named `...-noisy`.
+fn fake_run_with(dir: &std::path::Path, game: &str, preset: &str, seed: u64, means: &[f64], keys: &str) {
     let game = game.parse().unwrap();
-    let mut config = qrl_train::config::resolve(game, preset, None, &toml::Table::new()).unwrap();
+    let mut config = qrl_train::config::resolve(game, preset, None, &toml::from_str(keys).unwrap()).unwrap();
     config.seed = seed;
-    let folder = dir.join(format!("{game}-{preset}-seed{seed}"));
+    let folder = dir.join(format!("{game}-{preset}-seed{seed}{}", if keys.is_empty() { "" } else { "-noisy" }));
     fs::create_dir_all(&folder).unwrap();
     fs::write(folder.join("config.toml"), config.to_toml()).unwrap();
     let mut csv = String::from("episode,env_step,return,length,epsilon,mean_10,mean_100,wall_time\n");
@@ -139,13 +145,20 @@ fn the_table_gives_each_presets_mean_and_spread_over_seeds_by_hand() {
     fake_run(dir.path(), "pong", "q-baseline", 2, &[-21.0, 5.0, 9.0]); // final 9, best 9
     fake_run(dir.path(), "pong", "c-baseline", 1, &[3.0]);
     fake_run(dir.path(), "breakout", "q-baseline", 1, &[]); // fewer than 10 episodes: left out
+
+    // Not a third seed of q-baseline: its circuit was read under noise and from shots.
+    fake_run_with(dir.path(), "pong", "q-baseline", 1, &[-15.0], "shots = 1000\n[noise]\ndepolarizing = 0.001\nreadout = 0.01\n");
     let csv = dir.path().join("table.csv");
     let out = train(&["table", dir.path().to_str().unwrap(), "--csv", csv.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(text.contains("| pong | q-baseline | 2 | 13.0 ± 4.0 | 14.0 ± 5.0 | 1/2 | 1200 |"), "{text}");
     assert!(text.contains("| pong | c-baseline | 1 | 3.0 ± 0.0 | 3.0 ± 0.0 | 0/1 | 1000 |"), "{text}");
-    assert!(text.contains("1 of 4 runs have fewer than 10 episodes"), "{text}");
+    assert!(
+        text.contains("| pong | q-baseline --noise 0.001,0,0,0.01 --shots 1000 | 1 | -15.0 ± 0.0 | -15.0 ± 0.0 | 0/1 | 1000 |"),
+        "{text}"
+    );
+    assert!(text.contains("1 of 5 runs have fewer than 10 episodes"), "{text}");
     let table = fs::read_to_string(&csv).unwrap();
     let png = dir.path().join("presets.png");
     let plot = |by: &str| {
@@ -155,10 +168,12 @@ fn the_table_gives_each_presets_mean_and_spread_over_seeds_by_hand() {
     };
     let by_preset = plot("preset");
     assert!(by_preset.contains("pong q-baseline (2 runs)") && by_preset.contains("pong c-baseline (1 run)"), "{by_preset}");
+    assert!(by_preset.contains("pong q-baseline --noise 0.001,0,0,0.01 --shots 1000 (1 run)"), "{by_preset}");
     let by_run = plot("run");
     assert!(by_run.contains("pong-q-baseline-seed1 (1 run)") && by_run.contains("pong-q-baseline-seed2 (1 run)"), "{by_run}");
     assert!(table.starts_with("game,preset,seeds,final_mean,final_std,best_mean,best_std,learned,steps\n"), "{table}");
     assert!(table.contains("pong,q-baseline,2,13.0,4.0,14.0,5.0,1/2,1200\n"), "{table}");
+    assert!(table.contains("pong,\"q-baseline --noise 0.001,0,0,0.01 --shots 1000\",1,-15.0,"), "the setting is one quoted field: {table}");
 }
 
 #[test]
@@ -257,6 +272,40 @@ fn the_table_evaluates_each_runs_newest_checkpoint_once_as_train_eval_does() {
     fs::write(run.join("eval.jsonl"), kept.replace(&format!("\"mean\":{}", line["mean"]), "\"mean\":123.0")).unwrap();
     assert!(table().contains(" 123.0 ± 0.0 (1/1) |"), "the kept evaluation is used");
     assert_eq!(fs::read_to_string(run.join("eval.jsonl")).unwrap().lines().count(), 1);
+}
+
+#[test]
+fn the_table_plays_a_run_trained_under_noise_and_shots_as_it_was_trained() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("breakout-q-baseline-seed1-noisy");
+    // Exploring all along (unlike SMALL_RUN), so that its 1800 steps hold the 10 episodes a run
+    // needs to be in the table.
+    let (noise, out) = ("0.001,0.01,0.0003,0.01", run.to_str().unwrap());
+    let args = [
+        "--game",
+        "breakout",
+        "--steps",
+        "1800",
+        "--noise",
+        noise,
+        "--shots",
+        "10",
+        "--out",
+        out,
+        "--quiet",
+        "--warmup-steps",
+        "300",
+        "--batch-size",
+        "8",
+    ];
+    let trained = train(&args);
+    assert!(trained.status.success(), "{}", String::from_utf8_lossy(&trained.stderr));
+    let out = train(&["table", dir.path().to_str().unwrap(), "--eval", "1"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let kept = fs::read_to_string(run.join("eval.jsonl")).unwrap();
+    let line: serde_json::Value = serde_json::from_str(kept.lines().next().unwrap()).unwrap();
+    assert_eq!(line["shots"], 10, "{line}");
+    assert_eq!(line["noise"]["depolarizing_2q"], 0.01, "{line}");
 }
 
 #[test]
