@@ -308,24 +308,92 @@ fn exact_z(probabilities: &[f64], readout: f64, out: &mut [f64]) {
 /// ⟨Z_i⟩ of one sample (`out`, n of them) estimated from `shots` joint measurements of its outcome
 /// probabilities, readout errors drawn per bit, all from `rng`.
 fn sampled_z(probabilities: &[f64], shots: usize, readout: f64, rng: &mut Rng, out: &mut [f64]) {
-    let mut cumulative = probabilities.to_vec();
-    let mut total = 0.0;
-    for p in cumulative.iter_mut() {
-        total += *p;
-        *p = total;
+    // Consecutive shots count into different lanes: a run of one outcome then does not wait on
+    // its own last increment.
+    const LANES: usize = 4;
+    let outcomes = OutcomeSampler::new(probabilities, shots);
+    let mut lanes = vec![[0usize; LANES]; probabilities.len()];
+    for shot in 0..shots {
+        lanes[outcomes.draw(rng)][shot % LANES] += 1;
     }
-    let mut counts = vec![0usize; cumulative.len()];
-    for _ in 0..shots {
-        let u = rng.uniform() * total;
-        // The first outcome whose cumulative probability passes u: as the sums never fall, the
-        // count of those at or below u, which runs without a branch to mispredict.
-        let below = cumulative.iter().filter(|&&c| c <= u).count();
-        counts[below.min(cumulative.len() - 1)] += 1;
-    }
+    let counts: Vec<usize> = lanes.iter().map(|lane| lane.iter().sum()).collect();
     for (i, z) in out.iter_mut().enumerate() {
         let ones: usize = counts.iter().enumerate().filter(|(outcome, _)| outcome >> i & 1 == 1).map(|(_, &c)| c).sum();
         let read_ones = read_ones(ones, shots, readout, rng);
         *z = (shots as f64 - 2.0 * read_ones as f64) / shots as f64;
+    }
+}
+
+/// Draws outcomes from their probabilities by inverting the cumulative distribution: one
+/// uniform `u` (scaled by the total) gives the outcome whose index is the count of cumulative
+/// probabilities at or below `u` (the last where rounding puts `u` at the total). Most draws are
+/// decided by their top random bits alone: `u` grows with the bits, so the count at any draw of
+/// a bucket of them lies between the counts at its first draw and at the next bucket's, and where
+/// those agree it is theirs; only a bucket that a cumulative probability cuts is searched, within
+/// the probabilities between. Each draw is the one the count itself gives. The table has as many
+/// buckets as fit the shots it serves (up to 2^8), so that making it never costs more than them.
+struct OutcomeSampler {
+    /// The cumulative probabilities, sorted (rounding can make a sum fall by a hair), NaN left
+    /// out: the count of those at or below `u` is their partition point.
+    thresholds: Vec<f64>,
+    total: f64,
+    /// The last outcome's index.
+    last: usize,
+    /// A bucket is the draws of one value of their top random bits: the bits below them.
+    shift: u32,
+    /// The count at each bucket's first draw, and at the end of the last bucket.
+    counts_at_buckets: Vec<u16>,
+}
+
+impl OutcomeSampler {
+    const MAX_BUCKET_BITS: u32 = 8;
+
+    /// The sampler of `probabilities` for `shots` draws.
+    fn new(probabilities: &[f64], shots: usize) -> Self {
+        Self::with_buckets(probabilities, shots.max(1).ilog2().min(Self::MAX_BUCKET_BITS))
+    }
+
+    /// The sampler whose buckets are the draws of each value of the top `bucket_bits` bits.
+    fn with_buckets(probabilities: &[f64], bucket_bits: u32) -> Self {
+        assert!((1..=usize::from(u16::MAX)).contains(&probabilities.len()), "outcomes must fit a table entry");
+        let mut total = 0.0;
+        let mut thresholds: Vec<f64> = probabilities
+            .iter()
+            .map(|p| {
+                total += p;
+                total
+            })
+            .filter(|c| !c.is_nan())
+            .collect();
+        thresholds.sort_by(f64::total_cmp);
+        let (shift, mut count) = (crate::rng::UNIFORM_BITS - bucket_bits, 0);
+        let counts_at_buckets = (0..=1u64 << bucket_bits)
+            .map(|bucket| {
+                // The last bucket ends with the largest draw; the others where the next begins.
+                let draw = (bucket << shift).min((1 << crate::rng::UNIFORM_BITS) - 1);
+                let u = Rng::unit(draw) * total;
+                while thresholds.get(count).is_some_and(|&c| c <= u) {
+                    count += 1;
+                }
+                count as u16
+            })
+            .collect();
+        Self { thresholds, total, last: probabilities.len() - 1, shift, counts_at_buckets }
+    }
+
+    fn draw(&self, rng: &mut Rng) -> usize {
+        self.outcome(rng.uniform_bits())
+    }
+
+    /// The outcome drawn by the uniform of `bits` (as [`Rng::uniform_bits`] gives them).
+    fn outcome(&self, bits: u64) -> usize {
+        let bucket = (bits >> self.shift) as usize;
+        let (first, next) = (usize::from(self.counts_at_buckets[bucket]), usize::from(self.counts_at_buckets[bucket + 1]));
+        if first.min(self.last) == next.min(self.last) {
+            return first.min(self.last);
+        }
+        let u = Rng::unit(bits) * self.total;
+        (first + self.thresholds[first..next].partition_point(|&c| c <= u)).min(self.last)
     }
 }
 
@@ -817,6 +885,61 @@ fn trace_lambda_p_sigma_im(lambda: &DensityMatrix, axis: Axis, q: usize, sigma: 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The outcome the inverse cumulative distribution gives `bits`, by its definition: the count
+    /// of cumulative probabilities at or below the uniform, the last outcome at most.
+    fn outcome_by_count(probabilities: &[f64], bits: u64) -> usize {
+        let total: f64 = probabilities.iter().sum();
+        let u = Rng::unit(bits) * total;
+        let mut cumulative = 0.0;
+        let below = probabilities.iter().filter(|&&p| {
+            cumulative += p;
+            cumulative <= u
+        });
+        below.count().min(probabilities.len() - 1)
+    }
+
+    /// The table and its searches draw what the count does, at every bucket's edges and between,
+    /// with 2^8, 2^3 and one bucket (the tables of 1000, 10 and 1 shots): for peaked and flat
+    /// distributions, zeros, a sum that falls by a hair, one outcome, 2^10 outcomes (more than
+    /// buckets), and cumulative sums that draws equal, on a bucket's edge and inside one.
+    #[test]
+    fn outcomes_drawn_by_the_table_are_those_of_the_count() {
+        let mut rng = Rng::seed(21);
+        let peaked = |n: usize, rng: &mut Rng| (0..n).map(|_| rng.uniform().powi(8)).collect::<Vec<f64>>();
+        let top_bits = |bits: u32, value: u64| value << (crate::rng::UNIFORM_BITS - bits);
+        let (edge, inside) = (Rng::unit(top_bits(8, 3)), Rng::unit(top_bits(8, 5) + 12345));
+        let cases = [
+            peaked(16, &mut rng),
+            vec![1.0 / 16.0; 16],
+            vec![0.0, 0.5, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0],
+            vec![0.25, 0.25, -1e-17, 0.5],
+            vec![1.0],
+            peaked(1024, &mut rng),
+            vec![edge, 0.5 - edge, 0.25, 0.25],
+            vec![inside, 0.5 - inside, 0.5],
+            vec![0.3, 0.3, 0.3],
+        ];
+        for (bucket_bits, shots) in [(8, 1000), (3, 10), (0, 1)] {
+            for probabilities in &cases {
+                let sampler = OutcomeSampler::new(probabilities, shots);
+                assert_eq!(sampler.counts_at_buckets.len(), (1 << bucket_bits) + 1, "{shots} shots");
+                let edges = (0..=1 << bucket_bits)
+                    .flat_map(|b| [top_bits(bucket_bits, b).wrapping_sub(1), top_bits(bucket_bits, b), top_bits(bucket_bits, b) + 1]);
+                let total: f64 = probabilities.iter().sum();
+                let sums = probabilities.iter().scan(0.0, |sum, p| {
+                    *sum += p;
+                    Some(*sum)
+                });
+                let on_sums: Vec<u64> =
+                    sums.flat_map(|c| [-1, 0, 1].map(|d| ((c / total * 2f64.powi(53)) as u64).wrapping_add_signed(d))).collect();
+                let random: Vec<u64> = (0..20_000).map(|_| rng.uniform_bits()).collect();
+                for bits in edges.chain(on_sums).filter(|&bits| bits < 1 << crate::rng::UNIFORM_BITS).chain(random) {
+                    assert_eq!(sampler.outcome(bits), outcome_by_count(probabilities, bits), "bits {bits:#x} of {probabilities:?}");
+                }
+            }
+        }
+    }
 
     /// The Heisenberg picture's probabilities are those of each shifted circuit run on its own,
     /// for a batch whose last piece is not a whole one.

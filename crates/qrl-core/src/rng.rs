@@ -6,6 +6,9 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Random bits in a [`Rng::uniform`]: a double's 53-bit significand, so that each is exact.
+pub const UNIFORM_BITS: u32 = 53;
+
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "SavedRng")]
 pub struct Rng {
@@ -61,9 +64,21 @@ impl Rng {
         result
     }
 
-    /// Uniform in [0, 1), 53 random bits.
+    /// Uniform in [0, 1), 53 random bits: `unit(uniform_bits())`.
     pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+        Self::unit(self.uniform_bits())
+    }
+
+    /// The [`UNIFORM_BITS`] random bits [`Rng::uniform`] draws, as an integer: a caller can look
+    /// at their top bits before it turns them into the number.
+    pub fn uniform_bits(&mut self) -> u64 {
+        self.next_u64() >> (64 - UNIFORM_BITS)
+    }
+
+    /// The number in [0, 1) that [`Rng::uniform`] makes of `bits` (below 2^[`UNIFORM_BITS`]),
+    /// exactly: the larger the bits, the larger the number.
+    pub fn unit(bits: u64) -> f64 {
+        bits as f64 * (1.0 / (1u64 << UNIFORM_BITS) as f64)
     }
 
     /// Uniform in [low, high).
