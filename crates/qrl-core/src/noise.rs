@@ -653,7 +653,7 @@ fn shifted_probabilities_of(circuit: &Circuit, theta: &[f64], inputs: &[f64], ba
     let mut out = vec![0.0; 2 * (theta.len() + circuit.num_inputs()) * batch * dim];
     let (mut cos, mut sin, mut tiled_cos, mut tiled_sin, mut scratch) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (quarter_cos, quarter_sin) = (vec![FRAC_PI_4.cos(); batch], vec![FRAC_PI_4.sin(); batch]);
-    let (minus_quarter_sin, mut products) = (vec![-FRAC_PI_4.sin(); batch], vec![0.0; observables]);
+    let (minus_quarter_sin, mut products) = (vec![-FRAC_PI_4.sin(); batch], [Vec::new(), Vec::new()]);
     for gate in circuit.gates().iter().rev() {
         match *gate {
             Gate::Rotation { axis, qubit, angle } => {
@@ -664,10 +664,13 @@ fn shifted_probabilities_of(circuit: &Circuit, theta: &[f64], inputs: &[f64], ba
                     Angle::Input(k) => theta.len() + k,
                 };
                 // R(pi/2) sigma R(pi/2)† and R(-pi/2) sigma R(-pi/2)†: half angles of +-pi/4.
-                for (shift, sin) in [&quarter_sin, &minus_quarter_sin].into_iter().enumerate() {
+                let shifted = [&quarter_sin, &minus_quarter_sin].map(|sin| {
                     let mut shifted = sigma.clone();
                     shifted.conjugate_by_rotation(axis, qubit, &quarter_cos, sin, &mut scratch);
-                    trace_products(&lambda, &shifted, &mut products);
+                    shifted
+                });
+                trace_products(&lambda, &shifted, &mut products);
+                for (shift, products) in products.iter().enumerate() {
                     let rows = &mut out[(2 * index + shift) * batch * dim..][..batch * dim];
                     for (a, products) in products.chunks(batch).enumerate() {
                         products.iter().enumerate().for_each(|(s, &p)| rows[s * dim + a] = p.max(0.0));
@@ -689,22 +692,30 @@ fn shifted_probabilities_of(circuit: &Circuit, theta: &[f64], inputs: &[f64], ba
     Ok(out)
 }
 
-/// products[a * batch + s] = Tr(Lambda_a rho_s), `lambda` holding the observables of `rho`'s
-/// samples sample-innermost. Both are Hermitian, so the trace is real, and entry (c, r)'s share
-/// is the conjugate of (r, c)'s: the diagonal and twice the upper triangle's real parts.
-fn trace_products(lambda: &DensityMatrix, rho: &DensityMatrix, products: &mut [f64]) {
-    let (dim, batch, observables) = (rho.dim(), rho.batch, lambda.batch);
-    products.fill(0.0);
+/// products[k][a * batch + s] = Tr(Lambda_a rhos[k]_s), `lambda` holding the observables of the
+/// states' samples sample-innermost: both shifted states of a rotation in one pass over the
+/// observables, which outweigh them. Both are Hermitian, so the trace is real, and entry (c, r)'s
+/// share is the conjugate of (r, c)'s: the diagonal and twice the upper triangle's real parts.
+fn trace_products(lambda: &DensityMatrix, rhos: &[DensityMatrix; 2], products: &mut [Vec<f64>; 2]) {
+    let (dim, batch, observables) = (lambda.dim(), rhos[0].batch, lambda.batch);
+    for products in products.iter_mut() {
+        products.clear();
+        products.resize(observables, 0.0);
+    }
+    let [first, second] = products;
     for r in 0..dim {
         for c in r..dim {
             let weight = if r == c { 1.0 } else { 2.0 };
             // Re(Lambda[r][c] rho[c][r]) = Re(Lambda[r][c] conj(rho[r][c])).
             let (l, x) = ((r * dim + c) * observables, (r * dim + c) * batch);
-            let (rho_re, rho_im) = (&rho.re[x..x + batch], &rho.im[x..x + batch]);
             let (lambda_re, lambda_im) = (&lambda.re[l..l + observables], &lambda.im[l..l + observables]);
-            for ((products, lambda_re), lambda_im) in products.chunks_mut(batch).zip(lambda_re.chunks(batch)).zip(lambda_im.chunks(batch)) {
+            let [(re_0, im_0), (re_1, im_1)] = rhos.each_ref().map(|rho| (&rho.re[x..x + batch], &rho.im[x..x + batch]));
+            let observables =
+                first.chunks_mut(batch).zip(second.chunks_mut(batch)).zip(lambda_re.chunks(batch).zip(lambda_im.chunks(batch)));
+            for ((first, second), (lambda_re, lambda_im)) in observables {
                 for s in 0..batch {
-                    products[s] += weight * (lambda_re[s] * rho_re[s] + lambda_im[s] * rho_im[s]);
+                    first[s] += weight * (lambda_re[s] * re_0[s] + lambda_im[s] * im_0[s]);
+                    second[s] += weight * (lambda_re[s] * re_1[s] + lambda_im[s] * im_1[s]);
                 }
             }
         }
