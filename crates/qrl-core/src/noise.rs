@@ -350,11 +350,6 @@ impl OutcomeSampler {
 
     /// The sampler of `probabilities` for `shots` draws.
     fn new(probabilities: &[f64], shots: usize) -> Self {
-        Self::with_buckets(probabilities, shots.max(1).ilog2().min(Self::MAX_BUCKET_BITS))
-    }
-
-    /// The sampler whose buckets are the draws of each value of the top `bucket_bits` bits.
-    fn with_buckets(probabilities: &[f64], bucket_bits: u32) -> Self {
         assert!((1..=usize::from(u16::MAX)).contains(&probabilities.len()), "outcomes must fit a table entry");
         let mut total = 0.0;
         let mut thresholds: Vec<f64> = probabilities
@@ -366,6 +361,7 @@ impl OutcomeSampler {
             .filter(|c| !c.is_nan())
             .collect();
         thresholds.sort_by(f64::total_cmp);
+        let bucket_bits = shots.max(1).ilog2().min(Self::MAX_BUCKET_BITS);
         let (shift, mut count) = (crate::rng::UNIFORM_BITS - bucket_bits, 0);
         let counts_at_buckets = (0..=1u64 << bucket_bits)
             .map(|bucket| {
@@ -710,9 +706,8 @@ fn trace_products(lambda: &DensityMatrix, rhos: &[DensityMatrix; 2], products: &
             let (l, x) = ((r * dim + c) * observables, (r * dim + c) * batch);
             let (lambda_re, lambda_im) = (&lambda.re[l..l + observables], &lambda.im[l..l + observables]);
             let [(re_0, im_0), (re_1, im_1)] = rhos.each_ref().map(|rho| (&rho.re[x..x + batch], &rho.im[x..x + batch]));
-            let observables =
-                first.chunks_mut(batch).zip(second.chunks_mut(batch)).zip(lambda_re.chunks(batch).zip(lambda_im.chunks(batch)));
-            for ((first, second), (lambda_re, lambda_im)) in observables {
+            let entries = first.chunks_mut(batch).zip(second.chunks_mut(batch)).zip(lambda_re.chunks(batch).zip(lambda_im.chunks(batch)));
+            for ((first, second), (lambda_re, lambda_im)) in entries {
                 for s in 0..batch {
                     first[s] += weight * (lambda_re[s] * re_0[s] + lambda_im[s] * im_0[s]);
                     second[s] += weight * (lambda_re[s] * re_1[s] + lambda_im[s] * im_1[s]);
