@@ -932,13 +932,13 @@ mod tests {
                 assert_eq!(sampler.counts_at_buckets.len(), (1 << bucket_bits) + 1, "{shots} shots");
                 let edges = (0..=1 << bucket_bits)
                     .flat_map(|b| [top_bits(bucket_bits, b).wrapping_sub(1), top_bits(bucket_bits, b), top_bits(bucket_bits, b) + 1]);
-                let total: f64 = probabilities.iter().sum();
+                let (total, draws): (f64, f64) = (probabilities.iter().sum(), (1u64 << crate::rng::UNIFORM_BITS) as f64);
                 let sums = probabilities.iter().scan(0.0, |sum, p| {
                     *sum += p;
                     Some(*sum)
                 });
                 let on_sums: Vec<u64> =
-                    sums.flat_map(|c| [-1, 0, 1].map(|d| ((c / total * 2f64.powi(53)) as u64).wrapping_add_signed(d))).collect();
+                    sums.flat_map(|c| [-1, 0, 1].map(|d| ((c / total * draws) as u64).wrapping_add_signed(d))).collect();
                 let random: Vec<u64> = (0..20_000).map(|_| rng.uniform_bits()).collect();
                 for bits in edges.chain(on_sums).filter(|&bits| bits < 1 << crate::rng::UNIFORM_BITS).chain(random) {
                     assert_eq!(sampler.outcome(bits), outcome_by_count(probabilities, bits), "bits {bits:#x} of {probabilities:?}");
