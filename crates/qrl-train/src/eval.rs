@@ -51,7 +51,7 @@ pub struct EvalArgs {
 #[derive(Args, Clone)]
 pub struct MeasurementArgs {
     /// Estimate every <Z> from this many shots (drawn from --seed) instead of exactly
-    #[arg(long)]
+    #[arg(long, value_parser = parse_shots)]
     shots: Option<usize>,
     /// Run the circuit under noise, `p1,p2,gamma,r`: depolarising after every rotation, two-qubit
     /// depolarising after every CZ, amplitude damping after every gate, readout bit flip (Skolik
@@ -69,6 +69,16 @@ pub fn parse_noise(text: &str) -> Result<Noise, String> {
     let noise = Noise { depolarizing, depolarizing_2q, amplitude_damping, readout };
     noise.validate().map_err(|e| e.to_string())?;
     Ok(noise)
+}
+
+/// A count of shots, as `--shots` takes it: none would measure nothing, and exact ⟨Z⟩ are the
+/// flag left out.
+fn parse_shots(text: &str) -> Result<usize, String> {
+    match text.trim().parse::<usize>() {
+        Ok(0) => Err("0 shots measure nothing: give at least 1, or leave --shots out for exact <Z>".into()),
+        Ok(shots) => Ok(shots),
+        Err(_) => Err(format!("expected a whole number of shots, at least 1, got {text:?}")),
+    }
 }
 
 /// The flags that read the circuit as `measurement` does (`--noise p1,p2,gamma,r --shots N`,

@@ -275,6 +275,12 @@ fn bad_runs_exit_2_with_a_message() {
             vec!["eval", "--checkpoint", checkpoint, "--sticky-actions", "1"],
             "sticky actions must be a probability from 0 up to (not including) 1, got 1".into(),
         ),
+        (vec!["eval", "--checkpoint", checkpoint, "--shots", "0"], "0 shots measure nothing".into()),
+        (vec!["eval", "--checkpoint", checkpoint, "--shots", "many"], "expected a whole number of shots".into()),
+        (
+            vec!["record", "--checkpoint", checkpoint, "--shots", "0", "--out", recording.to_str().unwrap()],
+            "0 shots measure nothing".into(),
+        ),
         (
             vec!["record", "--checkpoint", checkpoint, "--episodes", "0", "--out", recording.to_str().unwrap()],
             "--episodes must be at least 1".into(),
