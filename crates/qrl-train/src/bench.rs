@@ -297,7 +297,7 @@ fn bench_env() -> Result<()> {
     }
     // The real loop, timed after a warm-up that fills the replay memory.
     let dir = tempfile::tempdir()?;
-    let mut config = crate::config::resolve(Game::Pong, "q-baseline", None, &toml::Table::new())?;
+    let mut config = crate::config::resolve(Some(Game::Pong), Some("q-baseline"), None, &toml::Table::new())?;
     (config.dqn.warmup_steps, config.dqn.replay_capacity, config.checkpoint_every, config.total_steps) = (2_000, 10_000, 1_000_000, 2_000);
     let (batch, train_every) = (config.dqn.batch_size, config.dqn.train_every);
     let mut run = crate::run::Run::open(config, dir.path(), crate::run::Start::New)?;

@@ -247,26 +247,50 @@ pub fn merge(base: &mut Table, layer: Table) {
     }
 }
 
+/// The preset a run takes when neither `--preset` nor its config file names one.
+pub const DEFAULT_PRESET: &str = "q-baseline";
+
 /// Builds a run's config: defaults, preset, optional TOML file, flag overrides (as TOML lines).
-pub fn resolve(game: Game, preset: &str, file: Option<&str>, flags: &Table) -> Result<TrainConfig> {
-    let Some((_, overrides)) = PRESETS.iter().find(|(name, _)| *name == preset) else {
-        let names: Vec<&str> = PRESETS.iter().map(|(n, _)| *n).collect();
-        bail!("unknown preset {preset:?}; the presets are {}", names.join(", "));
-    };
+/// The game and the preset come from their flags or else from the file (a run's own config.toml
+/// names both); where both name one they must agree.
+pub fn resolve(game: Option<Game>, preset: Option<&str>, file: Option<&str>, flags: &Table) -> Result<TrainConfig> {
+    let file = file.map(|text| layer_from_toml(text, "the config file")).transpose()?.unwrap_or_default();
+    let game = chosen("game", game, &file, str::parse)?
+        .context("--game is required (pong or breakout), or a config file that names it, or --resume a run")?;
+    let preset = chosen("preset", preset.map(String::from), &file, |name| preset_overrides(name).map(|_| name.to_owned()))?
+        .unwrap_or_else(|| DEFAULT_PRESET.into());
     let mut table = Table::try_from(TrainConfig::defaults(game)).expect("defaults serialise");
-    table.insert("preset".into(), Value::String(preset.into()));
-    merge(&mut table, layer_from_toml(overrides, "the preset")?);
-    if let Some(text) = file {
-        let layer = layer_from_toml(text, "the config file")?;
-        if let Some(Value::String(g)) = layer.get("game") {
-            if g != game.name() {
-                bail!("the config file says game = {g:?} but the run is for {game}");
-            }
-        }
-        merge(&mut table, layer);
-    }
+    table.insert("preset".into(), Value::String(preset.clone()));
+    merge(&mut table, layer_from_toml(preset_overrides(&preset).map_err(anyhow::Error::msg)?, "the preset")?);
+    merge(&mut table, file);
     merge(&mut table, flags.clone());
     from_table(&table)
+}
+
+/// The keys a preset sets, as TOML lines.
+fn preset_overrides(name: &str) -> Result<&'static str, String> {
+    PRESETS.iter().find(|(preset, _)| *preset == name).map(|(_, overrides)| *overrides).ok_or_else(|| {
+        let names: Vec<&str> = PRESETS.iter().map(|(n, _)| *n).collect();
+        format!("unknown preset {name:?}; the presets are {}", names.join(", "))
+    })
+}
+
+/// A choice that a flag and the config file may both make, and must then make alike.
+fn chosen<T: PartialEq + std::fmt::Display>(
+    key: &str,
+    flag: Option<T>,
+    file: &Table,
+    parse: impl Fn(&str) -> Result<T, String>,
+) -> Result<Option<T>> {
+    let named = match file.get(key) {
+        None => None,
+        Some(Value::String(text)) => Some(parse(text).map_err(|e| anyhow::anyhow!("the config file's {key}: {e}"))?),
+        Some(other) => bail!("the config file's {key} must be a string, got {other}"),
+    };
+    match (flag, named) {
+        (Some(flag), Some(named)) if flag != named => bail!("the config file says {key} = \"{named}\" but --{key} is {flag}"),
+        (flag, named) => Ok(flag.or(named)),
+    }
 }
 
 /// A config from a table of keys: every key known, every value of the key's type and range.
@@ -328,26 +352,26 @@ mod tests {
 
     #[test]
     fn presets_are_the_papers_table() {
-        let q1f = resolve(Game::Pong, "q-1f", None, &Table::new()).unwrap();
+        let q1f = resolve(Some(Game::Pong), Some("q-1f"), None, &Table::new()).unwrap();
         assert_eq!((q1f.dqn.lr.post, q1f.dqn.lr.conv1, q1f.dqn.reward_scale, q1f.qubits), (0.25, 2.5e-4, 100.0, 4));
-        let c2 = resolve(Game::Breakout, "c-2", None, &Table::new()).unwrap();
+        let c2 = resolve(Some(Game::Breakout), Some("c-2"), None, &Table::new()).unwrap();
         assert_eq!((c2.model, c2.qubits, c2.layers, c2.total_steps), (ModelKind::Classical, 6, 6, 2_500_000));
-        assert_eq!(resolve(Game::Pong, "mnih", None, &Table::new()).unwrap().model, ModelKind::Mnih);
+        assert_eq!(resolve(Some(Game::Pong), Some("mnih"), None, &Table::new()).unwrap().model, ModelKind::Mnih);
         for (name, _) in PRESETS {
-            resolve(Game::Pong, name, None, &Table::new()).unwrap();
+            resolve(Some(Game::Pong), Some(name), None, &Table::new()).unwrap();
         }
     }
 
     #[test]
     fn layers_override_in_order_file_then_flags() {
         let file = "batch_size = 32\nlr.post = 0.01\n[adam]\nepsilon = 1e-8\n";
-        let config = resolve(Game::Pong, "q-1a", Some(file), &flags("batch_size = 16")).unwrap();
+        let config = resolve(Some(Game::Pong), Some("q-1a"), Some(file), &flags("batch_size = 16")).unwrap();
         assert_eq!((config.dqn.batch_size, config.dqn.lr.post, config.dqn.adam.epsilon, config.dqn.adam.beta1), (16, 0.01, 1e-8, 0.9));
     }
 
     #[test]
     fn bad_keys_and_values_are_named() {
-        let err = |file: &str| resolve(Game::Pong, "q-baseline", Some(file), &Table::new()).unwrap_err().to_string();
+        let err = |file: &str| resolve(Some(Game::Pong), Some("q-baseline"), Some(file), &Table::new()).unwrap_err().to_string();
         assert_eq!(err("batch_sise = 3"), "unknown key `batch_sise`; did you mean `batch_size`? (`train --help` lists them all)");
         assert!(err("[adam]\nbeta3 = 0.5").starts_with("unknown key `adam.beta3`; did you mean `adam.beta1`?"));
         assert_eq!(err("total_steps = -5"), "total_steps must be a whole number >= 0, got -5");
@@ -356,14 +380,27 @@ mod tests {
         assert_eq!(err("gamma = \"high\""), "gamma must be a number, got \"high\"");
         assert_eq!(err("qubits = 0"), "circuit: qubits must be between 1 and 12, got 0");
         assert!(err("gamma = 1.5").contains("gamma must be between 0 and 1"));
-        assert!(err("game = \"breakout\"").contains("the run is for pong"));
-        let unknown = resolve(Game::Pong, "q-9", None, &Table::new()).unwrap_err().to_string();
+        assert_eq!(err("game = \"breakout\""), "the config file says game = \"breakout\" but --game is pong");
+        assert_eq!(err("game = \"tennis\""), "the config file's game: unknown game \"tennis\": use pong or breakout");
+        assert_eq!(err("preset = \"c-baseline\""), "the config file says preset = \"c-baseline\" but --preset is q-baseline");
+        let unknown = resolve(Some(Game::Pong), Some("q-9"), None, &Table::new()).unwrap_err().to_string();
         assert!(unknown.contains("unknown preset \"q-9\""));
     }
 
     #[test]
+    fn a_config_file_may_name_the_game_and_the_preset() {
+        let named = resolve(None, None, Some("game = \"breakout\"\npreset = \"c-baseline\""), &Table::new()).unwrap();
+        assert_eq!((named.game, named.preset.as_str(), named.model), (Game::Breakout, "c-baseline", ModelKind::Classical));
+        let run = resolve(Some(Game::Pong), Some("q-1f"), None, &flags("seed = 7")).unwrap();
+        assert_eq!(resolve(None, None, Some(&run.to_toml()), &Table::new()).unwrap(), run, "a run's own config.toml is the run");
+        let unnamed = resolve(None, None, Some("seed = 2"), &Table::new()).unwrap_err().to_string();
+        assert!(unnamed.starts_with("--game is required"), "{unnamed}");
+        assert_eq!(resolve(Some(Game::Pong), None, None, &Table::new()).unwrap().preset, DEFAULT_PRESET);
+    }
+
+    #[test]
     fn the_resolved_config_round_trips_through_toml() {
-        let config = resolve(Game::Breakout, "q-2c", None, &Table::new()).unwrap();
+        let config = resolve(Some(Game::Breakout), Some("q-2c"), None, &Table::new()).unwrap();
         assert_eq!(TrainConfig::from_toml(&config.to_toml()).unwrap(), config);
     }
 }

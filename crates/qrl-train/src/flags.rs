@@ -188,12 +188,13 @@ mod tests {
             "--save-replay",
             "false",
         ]);
-        let config = resolve(Game::Breakout, "q-1f", None, &layer).unwrap();
+        let config = resolve(Some(Game::Breakout), Some("q-1f"), None, &layer).unwrap();
         assert_eq!((config.dqn.batch_size, config.total_steps, config.save_replay), (32, 500, false));
         assert_eq!((config.dqn.lr.post, config.dqn.lr.conv1, config.dqn.adam.beta1), (0.5, 0.001, 0.8));
         assert_eq!(config.dqn.reward_scale, 100.0, "the preset's value stays where no flag is given");
         let noisy =
-            resolve(Game::Pong, "q-baseline", None, &parse(&["--noise", "0.001,0.01,0.0003,0.01", "--noise-readout", "0.02"])).unwrap();
+            resolve(Some(Game::Pong), Some("q-baseline"), None, &parse(&["--noise", "0.001,0.01,0.0003,0.01", "--noise-readout", "0.02"]))
+                .unwrap();
         let noise = noisy.noise;
         assert_eq!((noise.depolarizing, noise.depolarizing_2q, noise.amplitude_damping, noise.readout), (0.001, 0.01, 0.0003, 0.02));
         assert!(parse(&[]).is_empty());
@@ -204,7 +205,7 @@ mod tests {
         let command = Overrides::augment_args(Command::new("train").no_binary_name(true));
         let err = command.try_get_matches_from(["--batch-size", "many"]).unwrap_err().to_string();
         assert!(err.contains("--batch-size"), "{err}");
-        let err = resolve(Game::Pong, "q-baseline", None, &parse(&["--model", "quantum"])).unwrap_err().to_string();
+        let err = resolve(Some(Game::Pong), Some("q-baseline"), None, &parse(&["--model", "quantum"])).unwrap_err().to_string();
         assert!(err.contains("quantum") && err.contains("hybrid"), "{err}");
     }
 }

@@ -58,8 +58,9 @@ struct TrainArgs {
     #[arg(long, value_parser = parse_game)]
     game: Option<Game>,
     /// A row of the paper's table: q-baseline, q-1a..q-1f, q-2a..q-2c, c-baseline, c-1a, c-1b, c-2, or mnih
-    #[arg(long, default_value = "q-baseline")]
-    preset: String,
+    /// [default: the config file's, or q-baseline]
+    #[arg(long)]
+    preset: Option<String>,
     /// The run folder (config, CSV logs, TensorBoard events, checkpoints)
     #[arg(long)]
     out: Option<PathBuf>,
@@ -67,7 +68,7 @@ struct TrainArgs {
     #[arg(long)]
     config: Option<PathBuf>,
     /// Continue the run in this folder from its latest checkpoint
-    #[arg(long, conflicts_with_all = ["game", "out", "config"])]
+    #[arg(long, conflicts_with_all = ["game", "preset", "out", "config"])]
     resume: Option<PathBuf>,
     /// With --resume: continue from this checkpoint of the run (a folder name in its
     /// checkpoints/, such as step-00050000) instead of the latest; the logs are cut back to it
@@ -105,13 +106,12 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
         }
         (config, dir.clone(), run::Start::Resume { checkpoint: args.checkpoint.clone() })
     } else {
-        let game = args.game.context("--game is required (pong or breakout), or --resume a run")?;
         let file = match &args.config {
             Some(path) => Some(std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?),
             None => None,
         };
-        let config = config::resolve(game, &args.preset, file.as_deref(), flags)?;
-        let dir = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-seed{}", game, config.preset, config.seed)));
+        let config = config::resolve(args.game, args.preset.as_deref(), file.as_deref(), flags)?;
+        let dir = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-seed{}", config.game, config.preset, config.seed)));
         (config, dir, run::Start::New)
     };
     if args.dry_run {

@@ -280,7 +280,7 @@ pub fn plan(text: &str) -> Result<Vec<(SweepRun, TrainConfig)>> {
                         config::merge(&mut overrides, keys.clone());
                     }
                     overrides.insert("seed".into(), Value::Integer(i64::try_from(seed).context("a seed past i64")?));
-                    let config = config::resolve(game, preset, None, &overrides).with_context(|| format!("run {name}"))?;
+                    let config = config::resolve(Some(game), Some(preset), None, &overrides).with_context(|| format!("run {name}"))?;
                     let run = SweepRun { name, game, preset: preset.clone(), seed, total_steps: config.total_steps };
                     runs.push((run, config));
                 }

@@ -122,8 +122,8 @@ fn fake_run(dir: &std::path::Path, game: &str, preset: &str, seed: u64, means: &
 /// [`fake_run`] with config keys (TOML, e.g. `shots = 10`) over the preset's; a run with any is
 /// named `...-noisy`.
 fn fake_run_with(dir: &std::path::Path, game: &str, preset: &str, seed: u64, means: &[f64], keys: &str) {
-    let game = game.parse().unwrap();
-    let mut config = qrl_train::config::resolve(game, preset, None, &toml::from_str(keys).unwrap()).unwrap();
+    let game: qrl_core::atari::Game = game.parse().unwrap();
+    let mut config = qrl_train::config::resolve(Some(game), Some(preset), None, &toml::from_str(keys).unwrap()).unwrap();
     config.seed = seed;
     let folder = dir.join(format!("{game}-{preset}-seed{seed}{}", if keys.is_empty() { "" } else { "-noisy" }));
     fs::create_dir_all(&folder).unwrap();
