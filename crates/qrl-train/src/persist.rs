@@ -44,8 +44,8 @@ fn parent(path: &Path) -> &Path {
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
     let result = (|| -> Result<()> {
-        let mut file = File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        file.write_all(bytes).with_context(|| format!("writing {}", tmp.display()))?;
+        let mut file = File::create(&tmp).with_context(|| format!("writing {}", path.display()))?;
+        file.write_all(bytes).with_context(|| format!("writing {}", path.display()))?;
         file.sync_all().with_context(|| format!("syncing {}", tmp.display()))?;
         fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
         sync_dir(parent(path))
@@ -229,6 +229,6 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let missing = dir.path().join("no/such/folder/file");
         let err = write_atomic(&missing, b"x").unwrap_err();
-        assert!(format!("{err:#}").contains("creating"), "{err:#}");
+        assert!(format!("{err:#}").starts_with(&format!("writing {}: No such file", missing.display())), "{err:#}");
     }
 }

@@ -8,8 +8,9 @@
 //! distributions (see `plot_latent`).
 
 use crate::csv_file::CsvFile;
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use clap::Args;
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -220,85 +221,86 @@ pub fn run(args: PlotArgs) -> Result<()> {
         .fold((f64::MAX, f64::MIN), |(a, b), r| (a.min(r), b.max(r)));
     let pad = ((hi - lo) * 0.05).max(0.5);
 
-    let root = BitMapBackend::new(&args.out, (1000, 600)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let title = args.title.clone().unwrap_or_else(|| "Return of each training episode".into());
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 24))
-        .margin(16)
-        .x_label_area_size(48)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..max_step, (lo - pad)..(hi + pad))?;
-    chart
-        .configure_mesh()
-        .x_desc("environment steps")
-        .y_desc("return")
-        .x_label_formatter(&|x| match *x {
-            x if x >= 1e6 => format!("{:.1}M", x / 1e6),
-            x if x >= 1e4 => format!("{:.0}k", x / 1e3),
-            x if x >= 1e3 => format!("{:.1}k", x / 1e3),
-            x => format!("{x:.0}"),
-        })
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()?;
-
-    for reference in &references {
-        chart.draw_series(std::iter::once(Polygon::new(band_outline(&reference.points), BLACK.mix(0.08).filled())))?;
+    save_png(&args.out, (1000, 600), |root| {
+        root.fill(&WHITE)?;
+        let title = args.title.clone().unwrap_or_else(|| "Return of each training episode".into());
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 24))
+            .margin(16)
+            .x_label_area_size(48)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..max_step, (lo - pad)..(hi + pad))?;
         chart
-            .draw_series(DashedLineSeries::new(reference.points.iter().map(|&(s, m, _)| (s, m)), 6, 4, BLACK.stroke_width(2)))?
-            .label(format!("{} (published)", reference.label))
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 8, y)], BLACK.stroke_width(2)));
-    }
+            .configure_mesh()
+            .x_desc("environment steps")
+            .y_desc("return")
+            .x_label_formatter(&|x| match *x {
+                x if x >= 1e6 => format!("{:.1}M", x / 1e6),
+                x if x >= 1e4 => format!("{:.0}k", x / 1e3),
+                x if x >= 1e3 => format!("{:.1}k", x / 1e3),
+                x => format!("{x:.0}"),
+            })
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()?;
 
-    // The paper's colours: the hybrid baseline blue, the classical reference grey.
-    let palette = [
-        RGBColor(31, 119, 180),
-        RGBColor(110, 110, 110),
-        RGBColor(214, 39, 40),
-        RGBColor(44, 160, 44),
-        RGBColor(148, 103, 189),
-        RGBColor(255, 127, 14),
-    ];
-    for (k, ((_, _, setting), runs)) in settings.iter().enumerate() {
-        let color = palette[k % palette.len()];
-        let window = args.window.unwrap_or(if runs[0].game == "breakout" { 250 } else { 10 });
-        let means: Vec<Vec<(f64, f64)>> = runs.iter().map(|r| rolling(&r.episodes, window)).collect();
-        if runs.len() == 1 {
-            chart.draw_series(LineSeries::new(runs[0].episodes.iter().copied(), color.mix(0.25).stroke_width(1)))?;
+        for reference in &references {
+            chart.draw_series(std::iter::once(Polygon::new(band_outline(&reference.points), BLACK.mix(0.08).filled())))?;
             chart
-                .draw_series(LineSeries::new(means[0].iter().copied(), color.stroke_width(2)))?
-                .label(format!("{setting} (mean of last {window})"))
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
-            continue;
+                .draw_series(DashedLineSeries::new(reference.points.iter().map(|&(s, m, _)| (s, m)), 6, 4, BLACK.stroke_width(2)))?
+                .label(format!("{} (published)", reference.label))
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 8, y)], BLACK.stroke_width(2)));
         }
-        // Several runs: each run's rolling mean faintly, then the mean and standard deviation of
-        // them on a common grid, as far as the shortest run.
-        for m in &means {
-            chart.draw_series(LineSeries::new(m.iter().copied(), color.mix(0.35).stroke_width(1)))?;
-        }
-        let grid: Vec<f64> = (0..=300).map(|i| max_step * i as f64 / 300.0).collect();
-        let mut band = Vec::new();
-        for &step in &grid {
-            let values: Vec<f64> = means.iter().filter_map(|m| at(m, step)).collect();
-            if values.len() == runs.len() {
-                let mean = values.iter().sum::<f64>() / values.len() as f64;
-                let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt();
-                band.push((step, mean, sd));
+
+        // The paper's colours: the hybrid baseline blue, the classical reference grey.
+        let palette = [
+            RGBColor(31, 119, 180),
+            RGBColor(110, 110, 110),
+            RGBColor(214, 39, 40),
+            RGBColor(44, 160, 44),
+            RGBColor(148, 103, 189),
+            RGBColor(255, 127, 14),
+        ];
+        for (k, ((_, _, setting), runs)) in settings.iter().enumerate() {
+            let color = palette[k % palette.len()];
+            let window = args.window.unwrap_or(if runs[0].game == "breakout" { 250 } else { 10 });
+            let means: Vec<Vec<(f64, f64)>> = runs.iter().map(|r| rolling(&r.episodes, window)).collect();
+            if runs.len() == 1 {
+                chart.draw_series(LineSeries::new(runs[0].episodes.iter().copied(), color.mix(0.25).stroke_width(1)))?;
+                chart
+                    .draw_series(LineSeries::new(means[0].iter().copied(), color.stroke_width(2)))?
+                    .label(format!("{setting} (mean of last {window})"))
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+                continue;
             }
+            // Several runs: each run's rolling mean faintly, then the mean and standard deviation of
+            // them on a common grid, as far as the shortest run.
+            for m in &means {
+                chart.draw_series(LineSeries::new(m.iter().copied(), color.mix(0.35).stroke_width(1)))?;
+            }
+            let grid: Vec<f64> = (0..=300).map(|i| max_step * i as f64 / 300.0).collect();
+            let mut band = Vec::new();
+            for &step in &grid {
+                let values: Vec<f64> = means.iter().filter_map(|m| at(m, step)).collect();
+                if values.len() == runs.len() {
+                    let mean = values.iter().sum::<f64>() / values.len() as f64;
+                    let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt();
+                    band.push((step, mean, sd));
+                }
+            }
+            chart.draw_series(std::iter::once(Polygon::new(band_outline(&band), color.mix(0.2).filled())))?;
+            chart
+                .draw_series(LineSeries::new(band.iter().map(|&(s, m, _)| (s, m)), color.stroke_width(2)))?
+                .label(format!("{setting}: mean of {} runs ± sd (window {window})", runs.len()))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
         }
-        chart.draw_series(std::iter::once(Polygon::new(band_outline(&band), color.mix(0.2).filled())))?;
         chart
-            .draw_series(LineSeries::new(band.iter().map(|&(s, m, _)| (s, m)), color.stroke_width(2)))?
-            .label(format!("{setting}: mean of {} runs ± sd (window {window})", runs.len()))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::LowerRight)
-        .draw()?;
-    root.present().with_context(|| format!("writing {}", args.out.display()))?;
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.9))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::LowerRight)
+            .draw()?;
+        Ok(())
+    })?;
     let drawn: Vec<String> = settings
         .iter()
         .map(|((_, _, setting), runs)| match runs.len() {
@@ -310,9 +312,55 @@ pub fn run(args: PlotArgs) -> Result<()> {
     Ok(())
 }
 
+/// Draws a figure of `size` pixels with `draw` and writes it to `out` as PNG, atomically: a figure
+/// that fails to draw or to write leaves any old one whole.
+pub fn save_png(
+    out: &Path,
+    (width, height): (u32, u32),
+    draw: impl FnOnce(DrawingArea<BitMapBackend<'_>, Shift>) -> Result<()>,
+) -> Result<()> {
+    let mut pixels = vec![0; width as usize * height as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, (width, height)).into_drawing_area();
+        draw(root.clone())?;
+        root.present()?;
+    }
+    let mut png = Vec::new();
+    let mut encoder = png::Encoder::new(&mut png, width, height);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    // Figures are committed: the smallest file is worth the few milliseconds.
+    encoder.set_compression(png::Compression::Best);
+    encoder.set_adaptive_filter(png::AdaptiveFilterType::Adaptive);
+    let mut writer = encoder.write_header()?;
+    writer.write_image_data(&pixels)?;
+    writer.finish()?;
+    crate::persist::write_atomic(out, &png)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_figure_is_written_whole_or_not_at_all() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("figure.png");
+        save_png(&out, (4, 3), |root| Ok(root.fill(&RED)?)).unwrap();
+        let written = std::fs::read(&out).unwrap();
+        let mut reader = png::Decoder::new(std::io::Cursor::new(&written)).read_info().unwrap();
+        let mut pixels = vec![0; reader.output_buffer_size()];
+        reader.next_frame(&mut pixels).unwrap();
+        assert_eq!(pixels, [255, 0, 0].repeat(4 * 3));
+
+        let failed = save_png(&out, (4, 3), |_| bail!("the data ran out")).unwrap_err();
+        assert_eq!(failed.to_string(), "the data ran out");
+        assert_eq!(std::fs::read(&out).unwrap(), written, "a figure that fails leaves the old one");
+        assert_eq!(dir.path().read_dir().unwrap().count(), 1, "and no temporary file");
+        let nowhere = dir.path().join("no-such-folder/figure.png");
+        let unwritable = format!("{:#}", save_png(&nowhere, (4, 3), |_| Ok(())).unwrap_err());
+        assert!(unwritable.starts_with(&format!("writing {}: No such file", nowhere.display())), "{unwritable}");
+    }
 
     #[test]
     fn rolling_means_and_lookups_by_hand() {

@@ -5,7 +5,8 @@
 //! [`BoxStats`]).
 
 use crate::csv_file::CsvFile;
-use anyhow::{bail, Context, Result};
+use crate::plot::save_png;
+use anyhow::{bail, Result};
 use plotters::prelude::*;
 use qrl_core::stats::BoxStats;
 use std::f64::consts::PI;
@@ -142,48 +143,49 @@ pub fn run(runs: &[PathBuf], references: &[PathBuf], out: &Path, title: Option<&
     let (lo, hi) = extents.fold((-PI, PI), |(a, b), v| (a.min(v), b.max(v)));
     let pad = (hi - lo) * 0.04;
 
-    let root = BitMapBackend::new(out, (560 * panels.len() as u32 + 40, 480)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let root = match title {
-        Some(title) => root.titled(title, ("sans-serif", 22))?,
-        None => root,
-    };
-    for (area, panel) in root.split_evenly((1, panels.len())).iter().zip(&panels) {
-        let n = panel.boxes.len();
-        let mut chart = ChartBuilder::on(area)
-            .caption(&panel.title, ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(48)
-            .build_cartesian_2d(-0.5..(n as f64 - 0.5), (lo - pad)..(hi + pad))?;
-        chart
-            .configure_mesh()
-            .disable_x_mesh()
-            .x_labels(n.min(16))
-            .x_label_formatter(&|x| format!("{x:.0}"))
-            .x_desc(&panel.x_desc)
-            .y_desc("value")
-            .light_line_style(RGBColor(235, 235, 235))
-            .draw()?;
-        for bound in [PI, -PI] {
-            let line = DashedLineSeries::new([(-0.5, bound), (n as f64 - 0.5, bound)], 6, 4, BLACK.mix(0.5).stroke_width(1));
-            let drawn = chart.draw_series(line)?;
-            if bound > 0.0 {
-                drawn.label("±π").legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.mix(0.5)));
+    save_png(out, (560 * panels.len() as u32 + 40, 480), |root| {
+        root.fill(&WHITE)?;
+        let root = match title {
+            Some(title) => root.titled(title, ("sans-serif", 22))?,
+            None => root,
+        };
+        for (area, panel) in root.split_evenly((1, panels.len())).iter().zip(&panels) {
+            let n = panel.boxes.len();
+            let mut chart = ChartBuilder::on(area)
+                .caption(&panel.title, ("sans-serif", 18))
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(48)
+                .build_cartesian_2d(-0.5..(n as f64 - 0.5), (lo - pad)..(hi + pad))?;
+            chart
+                .configure_mesh()
+                .disable_x_mesh()
+                .x_labels(n.min(16))
+                .x_label_formatter(&|x| format!("{x:.0}"))
+                .x_desc(&panel.x_desc)
+                .y_desc("value")
+                .light_line_style(RGBColor(235, 235, 235))
+                .draw()?;
+            for bound in [PI, -PI] {
+                let line = DashedLineSeries::new([(-0.5, bound), (n as f64 - 0.5, bound)], 6, 4, BLACK.mix(0.5).stroke_width(1));
+                let drawn = chart.draw_series(line)?;
+                if bound > 0.0 {
+                    drawn.label("±π").legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.mix(0.5)));
+                }
             }
+            for (i, b) in panel.boxes.iter().enumerate() {
+                let fill = if panel.published { WHITE.filled() } else { COLOURS[i % COLOURS.len()].filled() };
+                draw_box(&mut chart, b, i as f64, 0.4, fill)?;
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.9))
+                .border_style(BLACK)
+                .position(SeriesLabelPosition::UpperRight)
+                .draw()?;
         }
-        for (i, b) in panel.boxes.iter().enumerate() {
-            let fill = if panel.published { WHITE.filled() } else { COLOURS[i % COLOURS.len()].filled() };
-            draw_box(&mut chart, b, i as f64, 0.4, fill)?;
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.9))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()?;
-    }
-    root.present().with_context(|| format!("writing {}", out.display()))?;
+        Ok(())
+    })?;
     println!("wrote {}", out.display());
     Ok(())
 }

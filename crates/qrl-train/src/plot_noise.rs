@@ -4,7 +4,8 @@
 //! channel's strength on its own, beside the exact circuit's return.
 
 use crate::csv_file::CsvFile;
-use anyhow::{bail, Context, Result};
+use crate::plot::save_png;
+use anyhow::{bail, Result};
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -107,87 +108,91 @@ pub fn run(csvs: &[PathBuf], out: &Path, title: Option<&str>) -> Result<()> {
         let game = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
         games.push((game, (exact.mean, exact.std), evaluations));
     }
-    let root = BitMapBackend::new(out, (1200, 440 * games.len() as u32)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let root = match title {
-        Some(title) => root.titled(title, ("sans-serif", 22))?,
-        None => root,
-    };
-    let areas = root.split_evenly((games.len(), 2));
-    for ((game, (exact, _), evaluations), pair) in games.iter().zip(areas.chunks(2)) {
-        let extents = evaluations.iter().flat_map(|e| [e.mean - e.std, e.mean + e.std]);
-        let (lo, hi) = extents.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
-        let pad = ((hi - lo) * 0.06).max(0.5);
-        let returns = (lo - pad)..(hi + pad);
-        let black = BLACK.mix(0.6);
-
-        let shots_range = (0.7, 1500.0);
-        let mut chart = ChartBuilder::on(&pair[0])
-            .caption(format!("{game}: ⟨Z⟩ from N shots"), ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(52)
-            .build_cartesian_2d((shots_range.0..shots_range.1).log_scale(), returns.clone())?;
-        chart
-            .configure_mesh()
-            .x_desc("shots per ⟨Z⟩")
-            .y_desc("return (mean ± std)")
-            .x_label_formatter(&|x| format!("{x:.0}"))
-            .light_line_style(RGBColor(235, 235, 235))
-            .draw()?;
-        draw_level(&mut chart, shots_range, *exact, black, "exact ⟨Z⟩")?;
-        let by_shots = |setting: &str| {
-            let mut points: Vec<(f64, f64, f64)> =
-                evaluations.iter().filter(|e| e.setting == setting).filter_map(|e| Some((e.shots?, e.mean, e.std))).collect();
-            points.sort_by(|a, b| a.0.total_cmp(&b.0));
-            points
+    save_png(out, (1200, 440 * games.len() as u32), |root| {
+        root.fill(&WHITE)?;
+        let root = match title {
+            Some(title) => root.titled(title, ("sans-serif", 22))?,
+            None => root,
         };
-        draw_points(&mut chart, &by_shots("shots"), 1.0, COLOURS[0], "N shots, no noise")?;
-        if let Some(hardware) = evaluations.iter().find(|e| e.setting == "hardware") {
-            draw_level(&mut chart, shots_range, hardware.mean, COLOURS[3].mix(0.7), "hardware noise, exact ⟨Z⟩")?;
-        }
-        let hardware_shots = by_shots("hardware+shots");
-        if !hardware_shots.is_empty() {
-            draw_points(&mut chart, &hardware_shots, 1.1, COLOURS[3], "hardware noise, N shots")?;
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.9))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperLeft)
-            .draw()?;
+        let areas = root.split_evenly((games.len(), 2));
+        for ((game, (exact, _), evaluations), pair) in games.iter().zip(areas.chunks(2)) {
+            let extents = evaluations.iter().flat_map(|e| [e.mean - e.std, e.mean + e.std]);
+            let (lo, hi) = extents.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
+            let pad = ((hi - lo) * 0.06).max(0.5);
+            let returns = (lo - pad)..(hi + pad);
+            let black = BLACK.mix(0.6);
 
-        let strength_range = (5e-5, 0.2);
-        let mut chart = ChartBuilder::on(&pair[1])
-            .caption(format!("{game}: one noise channel at a time, exact ⟨Z⟩"), ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(52)
-            .build_cartesian_2d((strength_range.0..strength_range.1).log_scale(), returns)?;
-        chart
-            .configure_mesh()
-            .x_desc("the channel's strength")
-            .y_desc("return (mean ± std)")
-            .x_label_formatter(&|x| format!("{x:.0e}"))
-            .light_line_style(RGBColor(235, 235, 235))
-            .draw()?;
-        draw_level(&mut chart, strength_range, *exact, black, "no noise")?;
-        for (k, (setting, legend)) in CHANNELS.iter().enumerate() {
-            let mut points: Vec<(f64, f64, f64)> =
-                evaluations.iter().filter(|e| e.setting == *setting && e.shots.is_none()).map(|e| (e.noise[k], e.mean, e.std)).collect();
-            points.sort_by(|a, b| a.0.total_cmp(&b.0));
-            if !points.is_empty() {
-                draw_points(&mut chart, &points, 1.0 + 0.06 * (k as f64 - 1.5), COLOURS[k], legend)?;
+            let shots_range = (0.7, 1500.0);
+            let mut chart = ChartBuilder::on(&pair[0])
+                .caption(format!("{game}: ⟨Z⟩ from N shots"), ("sans-serif", 18))
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(52)
+                .build_cartesian_2d((shots_range.0..shots_range.1).log_scale(), returns.clone())?;
+            chart
+                .configure_mesh()
+                .x_desc("shots per ⟨Z⟩")
+                .y_desc("return (mean ± std)")
+                .x_label_formatter(&|x| format!("{x:.0}"))
+                .light_line_style(RGBColor(235, 235, 235))
+                .draw()?;
+            draw_level(&mut chart, shots_range, *exact, black, "exact ⟨Z⟩")?;
+            let by_shots = |setting: &str| {
+                let mut points: Vec<(f64, f64, f64)> =
+                    evaluations.iter().filter(|e| e.setting == setting).filter_map(|e| Some((e.shots?, e.mean, e.std))).collect();
+                points.sort_by(|a, b| a.0.total_cmp(&b.0));
+                points
+            };
+            draw_points(&mut chart, &by_shots("shots"), 1.0, COLOURS[0], "N shots, no noise")?;
+            if let Some(hardware) = evaluations.iter().find(|e| e.setting == "hardware") {
+                draw_level(&mut chart, shots_range, hardware.mean, COLOURS[3].mix(0.7), "hardware noise, exact ⟨Z⟩")?;
             }
+            let hardware_shots = by_shots("hardware+shots");
+            if !hardware_shots.is_empty() {
+                draw_points(&mut chart, &hardware_shots, 1.1, COLOURS[3], "hardware noise, N shots")?;
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.9))
+                .border_style(BLACK)
+                .position(SeriesLabelPosition::UpperLeft)
+                .draw()?;
+
+            let strength_range = (5e-5, 0.2);
+            let mut chart = ChartBuilder::on(&pair[1])
+                .caption(format!("{game}: one noise channel at a time, exact ⟨Z⟩"), ("sans-serif", 18))
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(52)
+                .build_cartesian_2d((strength_range.0..strength_range.1).log_scale(), returns)?;
+            chart
+                .configure_mesh()
+                .x_desc("the channel's strength")
+                .y_desc("return (mean ± std)")
+                .x_label_formatter(&|x| format!("{x:.0e}"))
+                .light_line_style(RGBColor(235, 235, 235))
+                .draw()?;
+            draw_level(&mut chart, strength_range, *exact, black, "no noise")?;
+            for (k, (setting, legend)) in CHANNELS.iter().enumerate() {
+                let mut points: Vec<(f64, f64, f64)> = evaluations
+                    .iter()
+                    .filter(|e| e.setting == *setting && e.shots.is_none())
+                    .map(|e| (e.noise[k], e.mean, e.std))
+                    .collect();
+                points.sort_by(|a, b| a.0.total_cmp(&b.0));
+                if !points.is_empty() {
+                    draw_points(&mut chart, &points, 1.0 + 0.06 * (k as f64 - 1.5), COLOURS[k], legend)?;
+                }
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.9))
+                .border_style(BLACK)
+                .position(SeriesLabelPosition::LowerLeft)
+                .draw()?;
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.9))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::LowerLeft)
-            .draw()?;
-    }
-    root.present().with_context(|| format!("writing {}", out.display()))?;
+        Ok(())
+    })?;
     println!("wrote {}", out.display());
     Ok(())
 }
