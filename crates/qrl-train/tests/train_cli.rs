@@ -265,10 +265,17 @@ fn bad_runs_exit_2_with_a_message() {
     let plot = dir.path().join("plot.png");
     let checkpoint = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../web/assets/pong.safetensors");
     let (checkpoint, recording) = (checkpoint.to_str().unwrap(), dir.path().join("empty.qrlrec"));
+    let run_folder = tempfile::tempdir().unwrap(); // apart, or `dir` would hold a run
+    std::fs::write(run_folder.path().join("config.toml"), "game = \"pong\"").unwrap();
+    let run_folder = run_folder.path().to_str().unwrap();
     for (args, message) in [
         (vec!["--resume", not_a_run], format!("{not_a_run} is not a run folder: it has no config.toml")),
         (vec!["plot", not_a_run, "--out", plot.to_str().unwrap()], format!("{not_a_run} is not a run folder: it has no config.toml")),
         (vec!["eval", "--checkpoint", config.to_str().unwrap()], "not a readable checkpoint".into()),
+        (
+            vec!["eval", "--checkpoint", run_folder],
+            format!("{run_folder} is a run folder: give one of its checkpoints, such as {run_folder}/checkpoints/latest"),
+        ),
         (vec!["eval", "--checkpoint", checkpoint, "--episodes", "0"], "--episodes must be at least 1".into()),
         (vec!["eval", "--checkpoint", checkpoint, "--max-steps", "0"], "--max-steps must be at least 1".into()),
         (
