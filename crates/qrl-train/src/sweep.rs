@@ -265,7 +265,7 @@ pub fn plan(text: &str) -> Result<Vec<(SweepRun, TrainConfig)>> {
     }
     let mut axes = Vec::new();
     list_axes(&sweep.config, "", &mut axes);
-    let mut runs = Vec::new();
+    let mut runs: Vec<(SweepRun, TrainConfig)> = Vec::new();
     for &game in &sweep.games {
         for preset in &sweep.presets {
             for &seed in &sweep.seeds {
@@ -281,6 +281,9 @@ pub fn plan(text: &str) -> Result<Vec<(SweepRun, TrainConfig)>> {
                     }
                     overrides.insert("seed".into(), Value::Integer(i64::try_from(seed).context("a seed past i64")?));
                     let config = config::resolve(Some(game), Some(preset), None, &overrides).with_context(|| format!("run {name}"))?;
+                    if runs.iter().any(|(run, _)| run.name == name) {
+                        bail!("run {name} comes twice: a list of the sweep repeats a value");
+                    }
                     let run = SweepRun { name, game, preset: preset.clone(), seed, total_steps: config.total_steps };
                     runs.push((run, config));
                 }

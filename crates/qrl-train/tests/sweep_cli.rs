@@ -61,6 +61,8 @@ fn a_bad_sweep_file_is_refused_naming_the_problem() {
         ("games = [\"tetris\"]\npresets = [\"q-baseline\"]\nseeds = [1]\n".to_string(), "tetris"),
         (format!("{base}sed = 3\n"), "unknown field `sed`"),
         (format!("{base}[per_game.tetris]\ntotal_steps = 5\n"), "\"tetris\" is not a game"),
+        ("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2, 1]\n".into(), "run pong-q-baseline-seed1 comes twice"),
+        (format!("{base}[config]\nbatch_size = [8, 8]\n"), "run pong-q-baseline-seed1-batch_size=8 comes twice"),
     ] {
         let error = format!("{:#}", plan(&text).unwrap_err());
         assert!(error.contains(expected), "{text:?}: {error}");
