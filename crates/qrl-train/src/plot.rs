@@ -181,6 +181,9 @@ pub fn run(args: PlotArgs) -> Result<()> {
     if args.noise {
         return crate::plot_noise::run(&args.runs, &args.out, args.title.as_deref());
     }
+    if let Some(window) = args.window {
+        crate::eval::at_least_one("--window", window as u64)?;
+    }
     let mut folders = Vec::new();
     for path in &args.runs {
         if path.join("config.toml").exists() {

@@ -271,6 +271,7 @@ fn bad_runs_exit_2_with_a_message() {
     for (args, message) in [
         (vec!["--resume", not_a_run], format!("{not_a_run} is not a run folder: it has no config.toml")),
         (vec!["plot", not_a_run, "--out", plot.to_str().unwrap()], format!("{not_a_run} is not a run folder: it has no config.toml")),
+        (vec!["plot", not_a_run, "--window", "0", "--out", plot.to_str().unwrap()], "--window must be at least 1".into()),
         (vec!["eval", "--checkpoint", config.to_str().unwrap()], "not a readable checkpoint".into()),
         (
             vec!["eval", "--checkpoint", run_folder],
