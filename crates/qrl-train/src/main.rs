@@ -54,14 +54,15 @@ enum Command {
 /// Training a run. Precedence: the preset's values, then --config, then these flags.
 #[derive(Args)]
 struct TrainArgs {
-    /// Game: pong or breakout
+    /// Game: pong or breakout [default: the config file's]
     #[arg(long, value_parser = parse_game)]
     game: Option<Game>,
     /// A row of the paper's table: q-baseline, q-1a..q-1f, q-2a..q-2c, c-baseline, c-1a, c-1b, c-2, or mnih
     /// [default: the config file's, or q-baseline]
     #[arg(long)]
     preset: Option<String>,
-    /// The run folder (config, CSV logs, TensorBoard events, checkpoints)
+    /// The run folder (config, CSV logs, TensorBoard events, checkpoints) [default:
+    /// runs/GAME-PRESET-seedSEED]
     #[arg(long)]
     out: Option<PathBuf>,
     /// A TOML file of hyperparameters (the keys of a run's config.toml)
