@@ -263,6 +263,16 @@ pub fn plan(text: &str) -> Result<Vec<(SweepRun, TrainConfig)>> {
     if let Some(name) = sweep.per_game.keys().find(|name| name.parse::<Game>().is_err()) {
         bail!("[per_game.{name}]: {name:?} is not a game (use pong or breakout)");
     }
+    // A run's folder is named by these three; set as keys they would train another run under it.
+    let tables = std::iter::once(("[config]".to_string(), &sweep.config))
+        .chain(sweep.per_game.iter().map(|(game, keys)| (format!("[per_game.{game}]"), keys)));
+    for (place, keys) in tables {
+        if let Some((key, list)) =
+            [("game", "games"), ("preset", "presets"), ("seed", "seeds")].into_iter().find(|(key, _)| keys.contains_key(*key))
+        {
+            bail!("{place} sets `{key}`: a sweep names its {list} in `{list}`");
+        }
+    }
     let mut axes = Vec::new();
     list_axes(&sweep.config, "", &mut axes);
     let mut runs: Vec<(SweepRun, TrainConfig)> = Vec::new();

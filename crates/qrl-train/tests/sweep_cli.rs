@@ -63,6 +63,9 @@ fn a_bad_sweep_file_is_refused_naming_the_problem() {
         (format!("{base}[per_game.tetris]\ntotal_steps = 5\n"), "\"tetris\" is not a game"),
         ("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2, 1]\n".into(), "run pong-q-baseline-seed1 comes twice"),
         (format!("{base}[config]\nbatch_size = [8, 8]\n"), "run pong-q-baseline-seed1-batch_size=8 comes twice"),
+        (format!("{base}[config]\ngame = \"breakout\"\n"), "[config] sets `game`: a sweep names its games in `games`"),
+        (format!("{base}[config]\npreset = [\"c-baseline\"]\n"), "[config] sets `preset`: a sweep names its presets in `presets`"),
+        (format!("{base}[per_game.pong]\nseed = 3\n"), "[per_game.pong] sets `seed`: a sweep names its seeds in `seeds`"),
     ] {
         let error = format!("{:#}", plan(&text).unwrap_err());
         assert!(error.contains(expected), "{text:?}: {error}");
