@@ -186,7 +186,7 @@ pub fn run(args: PlotArgs) -> Result<()> {
     }
     let mut folders = Vec::new();
     for path in &args.runs {
-        if path.join("config.toml").exists() {
+        if path.join(crate::config::RUN_CONFIG_FILE).exists() {
             folders.push(path.clone());
         } else {
             let runs = crate::table::run_folders(path).unwrap_or_default();

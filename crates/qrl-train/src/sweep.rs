@@ -370,7 +370,7 @@ pub fn read_manifest(dir: &Path) -> Result<Vec<SweepRun>> {
 /// The trainer's command line for one run: resume it when it has started, else start it.
 fn task(exe: &Path, dir: &Path, run: &SweepRun) -> Command {
     let mut command = Command::new(exe);
-    if dir.join("config.toml").exists() {
+    if dir.join(crate::config::RUN_CONFIG_FILE).exists() {
         command.arg("--resume").arg(dir);
     } else {
         command.args(["--game", run.game.name(), "--preset", &run.preset, "--config"]).arg(dir.join(RUN_CONFIG)).arg("--out").arg(dir);
@@ -458,7 +458,7 @@ fn last_logged(dir: &Path) -> Option<(u64, Option<f64>)> {
 
 /// What a run's folder says of it.
 pub fn state(dir: &Path) -> Result<RunState> {
-    if !dir.join("config.toml").exists() {
+    if !dir.join(crate::config::RUN_CONFIG_FILE).exists() {
         return Ok(RunState::Pending);
     }
     if dir.join(persist::LOCK_FILE).exists() && persist::lock_run_folder(dir).is_err() {

@@ -60,7 +60,7 @@ pub fn run_folders(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut folders: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("reading {}", dir.display()))?
         .filter_map(|entry| entry.ok().map(|e| e.path()))
-        .filter(|path| path.join("config.toml").exists())
+        .filter(|path| path.join(crate::config::RUN_CONFIG_FILE).exists())
         .collect();
     folders.sort();
     Ok(folders)
@@ -68,7 +68,7 @@ pub fn run_folders(dir: &Path) -> Result<Vec<PathBuf>> {
 
 /// A run's figures, or None when it has not logged 10 episodes yet.
 fn figures(dir: &Path) -> Result<Option<RunFigures>> {
-    if !dir.join("config.toml").exists() {
+    if !dir.join(crate::config::RUN_CONFIG_FILE).exists() {
         return Ok(None);
     }
     let config = TrainConfig::read_run(dir)?;
