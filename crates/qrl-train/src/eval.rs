@@ -110,7 +110,7 @@ pub const POLICY_EPSILON: f64 = 0.01;
 /// Reads a model file, or the model file of a checkpoint folder.
 pub fn read_checkpoint(path: &Path) -> Result<(QNetwork, checkpoint::CheckpointInfo)> {
     if path.join(crate::config::RUN_CONFIG_FILE).is_file() {
-        let latest = crate::persist::checkpoints_dir(path).join("latest");
+        let latest = crate::persist::checkpoints_dir(path).join(crate::persist::LATEST_LINK);
         anyhow::bail!("{} is a run folder: give one of its checkpoints, such as {}", path.display(), latest.display());
     }
     let file = if path.is_dir() { path.join(crate::persist::MODEL_FILE) } else { path.to_path_buf() };

@@ -15,6 +15,8 @@ pub const MODEL_FILE: &str = "model.safetensors";
 pub const STATE_FILE: &str = "state.safetensors";
 pub const REPLAY_FILE: &str = "replay.bin.gz";
 pub const LOCK_FILE: &str = "lock";
+/// The link in `checkpoints/` to the newest complete checkpoint.
+pub const LATEST_LINK: &str = "latest";
 
 /// Takes `dir/lock` for as long as the returned file lives, so that a second trainer started on a
 /// run folder that is training is refused, instead of writing its rows and checkpoints between the
@@ -115,7 +117,7 @@ fn point_latest(root: &Path, name: &str) -> Result<()> {
     let tmp = root.join(format!(".latest.tmp-{}", std::process::id()));
     let _ = fs::remove_file(&tmp);
     std::os::unix::fs::symlink(name, &tmp).with_context(|| format!("linking {}", tmp.display()))?;
-    fs::rename(&tmp, root.join("latest")).context("replacing checkpoints/latest")?;
+    fs::rename(&tmp, root.join(LATEST_LINK)).context("replacing checkpoints/latest")?;
     sync_dir(root)
 }
 
@@ -180,7 +182,7 @@ pub fn resume_error(run: &Path, checkpoint: &Path, error: anyhow::Error) -> anyh
 /// that points at no checkpoint is an error naming the way on: resuming must never start the run
 /// over and drop its logs.
 pub fn latest_checkpoint(run: &Path) -> Result<Option<PathBuf>> {
-    let latest = checkpoints_dir(run).join("latest");
+    let latest = checkpoints_dir(run).join(LATEST_LINK);
     let newest = step_checkpoints(run).pop();
     if fs::symlink_metadata(&latest).is_err() {
         return Ok(newest.map(|(_, name)| {
