@@ -1,7 +1,8 @@
 //! Ctrl-C (SIGINT) and SIGTERM during training: the first asks the run to stop after the step it
 //! is in and to write a checkpoint at that step, so that `train --resume` continues exactly and
 //! nothing since the last periodic checkpoint is lost; a second one ends the program at once, as
-//! if no handler were there (checkpoints are written atomically, so that loses no more).
+//! if no handler were there (checkpoints are written atomically, so that loses no more). A local
+//! sweep takes the first one too and passes it on to each of its runs.
 
 use std::sync::atomic::{AtomicI32, Ordering};
 
@@ -40,4 +41,28 @@ pub fn requested() -> Option<i32> {
         0 => None,
         signal => Some(signal),
     }
+}
+
+/// The exit code of a program stopped by `signal`, as a shell reports it: 128 + the signal.
+pub fn exit_code(signal: i32) -> u8 {
+    128 + signal as u8
+}
+
+/// The signal a trainer was stopped by (it wrote its checkpoint), read from its exit code.
+pub fn stopped_by(code: i32) -> Option<i32> {
+    #[cfg(unix)]
+    return SIGNALS.into_iter().find(|&signal| code == i32::from(exit_code(signal)));
+    #[cfg(not(unix))]
+    return None;
+}
+
+/// Passes `signal` on to a child process, a trainer, which stops with a checkpoint as at Ctrl-C.
+pub fn pass_on(child: &std::process::Child, signal: i32) {
+    #[cfg(unix)]
+    // SAFETY: kill() on the pid of a child not yet waited for, which is still that child's.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, signal);
+    }
+    #[cfg(not(unix))]
+    let _ = (child, signal);
 }

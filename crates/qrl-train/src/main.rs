@@ -148,20 +148,21 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
                 config.total_steps,
                 dir.display()
             );
-            Ok(ExitCode::from(128 + signal as u8))
+            Ok(ExitCode::from(interrupt::exit_code(signal)))
         }
     }
 }
 
-fn run_command(command: Command) -> Result<()> {
+fn run_command(command: Command) -> Result<ExitCode> {
+    let done = |()| ExitCode::SUCCESS;
     match command {
-        Command::Eval(args) => eval::run(args),
-        Command::Record(args) => record::run(args),
-        Command::Plot(args) => plot::run(args),
-        Command::Circuit(args) => circuit_cmd::run(args),
-        Command::Bench(args) => bench::run(args),
+        Command::Eval(args) => eval::run(args).map(done),
+        Command::Record(args) => record::run(args).map(done),
+        Command::Plot(args) => plot::run(args).map(done),
+        Command::Circuit(args) => circuit_cmd::run(args).map(done),
+        Command::Bench(args) => bench::run(args).map(done),
         Command::Sweep(args) => sweep::run(args),
-        Command::Table(args) => table::run(args),
+        Command::Table(args) => table::run(args).map(done),
     }
 }
 
@@ -175,7 +176,7 @@ fn main() -> ExitCode {
     }
     let cli = Cli::parse();
     let result = match cli.command {
-        Some(command) => run_command(command).map(|()| ExitCode::SUCCESS),
+        Some(command) => run_command(command),
         None => train(cli.train),
     };
     match result {

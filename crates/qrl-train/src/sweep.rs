@@ -29,7 +29,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use qrl_atari::Game;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::{Command, ExitCode, Stdio};
 use toml::{Table, Value};
 
 /// The file a sweep writes into its folder: its runs, in order.
@@ -120,10 +120,11 @@ pub struct SweepRun {
     pub total_steps: u64,
 }
 
-pub fn run(args: SweepArgs) -> Result<()> {
+/// `train sweep`; its exit code is the trainer's where a local sweep was interrupted.
+pub fn run(args: SweepArgs) -> Result<ExitCode> {
     match args.command {
-        Some(SweepCommand::Status { dir }) => return status(&dir),
-        Some(SweepCommand::Task { dir, index }) => return run_task(&dir, index),
+        Some(SweepCommand::Status { dir }) => return status(&dir).map(|()| ExitCode::SUCCESS),
+        Some(SweepCommand::Task { dir, index }) => return run_task(&dir, index).map(|()| ExitCode::SUCCESS),
         None => {}
     }
     let file = args.file.clone().context("name a sweep file: train sweep FILE --out DIR (or train sweep status DIR)")?;
@@ -148,19 +149,19 @@ pub fn run(args: SweepArgs) -> Result<()> {
             }
             None => println!("(add --bench FILE, the output of `train bench env`, for an estimate in core-hours)"),
         }
-        return Ok(());
+        return Ok(ExitCode::SUCCESS);
     }
     write(&out, &runs)?;
     let runs: Vec<SweepRun> = runs.into_iter().map(|(run, _)| run).collect();
     if args.slurm {
-        return submit_slurm(&out, &runs, &args);
+        return submit_slurm(&out, &runs, &args).map(|()| ExitCode::SUCCESS);
     }
     match args.local {
         Some(0) => bail!("--local must be at least 1"),
         Some(n) => run_local(&out, &runs, n),
         None => {
             eprintln!("wrote {} runs to {}; run them with --local N or --slurm", runs.len(), out.display());
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
     }
 }
@@ -380,7 +381,14 @@ fn task(exe: &Path, dir: &Path, run: &SweepRun) -> Command {
 }
 
 /// Runs every unfinished run here, `parallel` at a time, the cores split between them.
-fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<()> {
+///
+/// Ctrl-C or SIGTERM stops the sweep as it stops `train`: each running run is passed the signal and
+/// stops with a checkpoint of its step, no run starts after it, and the same command continues the
+/// sweep. The runs sit in process groups of their own, so that a terminal's Ctrl-C reaches each of
+/// them once, from the sweep (a second signal would end a run before its checkpoint). A run stopped
+/// by a signal sent to it alone also starts no further run.
+fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<ExitCode> {
+    crate::interrupt::install();
     let exe = std::env::current_exe().context("finding the train binary")?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let threads = (cores / parallel).max(1);
@@ -390,35 +398,49 @@ fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<()> {
     bar.set_position((runs.len() - todo.len()) as u64);
     let mut queue = todo.into_iter();
     let mut running: Vec<(String, std::process::Child)> = Vec::new();
-    let mut failed = Vec::new();
+    let (mut failed, mut stopped) = (Vec::new(), Vec::new());
+    // The signal that stopped the sweep, and whether it was the sweep's own, passed on to its runs.
+    let (mut stop_signal, mut passed_on): (Option<i32>, bool) = (None, false);
     loop {
-        while running.len() < parallel {
+        if let (false, Some(signal)) = (passed_on, crate::interrupt::requested()) {
+            for (_, child) in &running {
+                crate::interrupt::pass_on(child, signal);
+            }
+            stop_signal.get_or_insert(signal);
+            passed_on = true;
+        }
+        while stop_signal.is_none() && running.len() < parallel {
             let Some(run) = queue.next() else { break };
             let dir = out.join(&run.name);
             let log = open_log(&dir)?;
-            let child = task(&exe, &dir, run)
-                .env("QRL_THREADS", threads.to_string())
-                .stdout(log.try_clone()?)
-                .stderr(log)
-                .stdin(Stdio::null())
-                .spawn()
-                .with_context(|| format!("starting {}", run.name))?;
+            let mut command = task(&exe, &dir, run);
+            command.env("QRL_THREADS", threads.to_string()).stdout(log.try_clone()?).stderr(log).stdin(Stdio::null());
+            #[cfg(unix)]
+            std::os::unix::process::CommandExt::process_group(&mut command, 0);
+            let child = command.spawn().with_context(|| format!("starting {}", run.name))?;
             running.push((run.name.clone(), child));
         }
         if running.is_empty() {
             break;
         }
-        bar.set_message(running.iter().map(|(name, _)| name.as_str()).collect::<Vec<_>>().join(", "));
+        let names = running.iter().map(|(name, _)| name.as_str()).collect::<Vec<_>>().join(", ");
+        bar.set_message(match (stop_signal, passed_on) {
+            (None, _) => names,
+            (Some(_), true) => format!("stopping: {names} writing a checkpoint"),
+            (Some(_), false) => format!("{names}; no run starts after the stop of {}", stopped.join(", ")),
+        });
         std::thread::sleep(std::time::Duration::from_millis(200));
         let mut still = Vec::new();
         for (name, mut child) in running {
             match child.try_wait()? {
-                Some(status) => {
-                    if !status.success() {
-                        failed.push(name);
+                Some(status) => match status.code().and_then(crate::interrupt::stopped_by) {
+                    Some(signal) => {
+                        stop_signal.get_or_insert(signal);
+                        stopped.push(name);
                     }
-                    bar.inc(1);
-                }
+                    None if status.success() => bar.inc(1),
+                    None => failed.push(name),
+                },
                 None => still.push((name, child)),
             }
         }
@@ -428,8 +450,16 @@ fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<()> {
     if !failed.is_empty() {
         bail!("{} of {} runs failed: {} (each folder's {RUN_LOG} says why)", failed.len(), runs.len(), failed.join(", "));
     }
+    if let Some(signal) = stop_signal {
+        let which = match stopped.is_empty() {
+            true => String::new(),
+            false => format!(" ({} stopped with a checkpoint of its step)", stopped.join(", ")),
+        };
+        eprintln!("interrupted{which}: the same command continues the sweep in {}", out.display());
+        return Ok(ExitCode::from(crate::interrupt::exit_code(signal)));
+    }
     eprintln!("{} runs done in {}", runs.len(), out.display());
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }
 
 #[derive(Debug, Clone, PartialEq)]

@@ -322,3 +322,109 @@ fn a_run_being_trained_shows_its_last_logged_step_and_speed() {
     let _trainer = qrl_train::persist::lock_run_folder(&run).unwrap();
     assert_eq!(state(&run).unwrap(), RunState::Training { step: 2000, steps_per_s: Some(61.4) });
 }
+
+/// A local sweep of two long runs, one at a time, its first run trained past step 750 (past the
+/// periodic checkpoint at 600): the sweep and the first run's folder.
+#[cfg(unix)]
+fn a_sweep_training_its_first_run(dir: &std::path::Path) -> (std::process::Child, std::path::PathBuf, std::path::PathBuf) {
+    let file = dir.join("long.toml");
+    let config = small_run().replace("total_steps = 1500", "total_steps = 1000000");
+    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [5, 6]\n[config]\n{config}")).unwrap();
+    let out = dir.join("out");
+    let mut sweep = std::process::Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--local", "1"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let first = out.join("pong-q-baseline-seed5");
+    // latent.csv's third row is written at step 750.
+    let latent_rows = || fs::read_to_string(first.join("latent.csv")).map_or(0, |t| t.lines().count().saturating_sub(1));
+    while latent_rows() < 3 {
+        assert!(sweep.try_wait().unwrap().is_none(), "the sweep ended early");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    (sweep, first, out.join("pong-q-baseline-seed6"))
+}
+
+/// Waits for the sweep; its exit code and stderr. A run that starts meanwhile fails the test at
+/// once (the sweep and its trainers killed) instead of training on.
+#[cfg(unix)]
+fn ended(mut sweep: std::process::Child, must_not_start: &std::path::Path) -> (Option<i32>, String) {
+    use std::io::Read;
+    let status = loop {
+        if let Some(status) = sweep.try_wait().unwrap() {
+            break status;
+        }
+        if must_not_start.join(qrl_train::config::RUN_CONFIG_FILE).exists() {
+            #[cfg(target_os = "linux")]
+            for trainer in children_of(sweep.id()) {
+                // SAFETY: kill() on a child of the sweep, which has not waited for it.
+                unsafe { libc::kill(trainer as libc::pid_t, libc::SIGKILL) };
+            }
+            sweep.kill().unwrap();
+            panic!("{} started after the stop", must_not_start.display());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    };
+    let mut stderr = String::new();
+    sweep.stderr.take().unwrap().read_to_string(&mut stderr).unwrap();
+    (status.code(), stderr)
+}
+
+/// The step a run says it stopped at with a checkpoint, as `train` does on Ctrl-C.
+#[cfg(unix)]
+fn stopped_at(run: &std::path::Path) -> u64 {
+    let log = fs::read_to_string(run.join("train.log")).unwrap();
+    log.split("interrupted at step ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("the run stopped at a checkpoint, not by a kill: {log}"))
+}
+
+/// Ctrl-C on a local sweep reaches its running run once, which stops with a checkpoint of its step
+/// as `train` does; the sweep waits for it, starts no other run, and exits as the trainer does.
+#[cfg(unix)]
+#[test]
+fn ctrl_c_stops_a_local_sweep_at_its_runs_checkpoints_and_starts_no_other() {
+    let dir = tempfile::tempdir().unwrap();
+    let (sweep, first, second) = a_sweep_training_its_first_run(dir.path());
+    // SAFETY: kill() on the pid of a child this test has not yet waited for.
+    unsafe { libc::kill(sweep.id() as libc::pid_t, libc::SIGINT) };
+    let (code, stderr) = ended(sweep, &second);
+    assert_eq!(code, Some(130), "{stderr}");
+    assert!(stderr.contains("interrupted (pong-q-baseline-seed5 stopped with a checkpoint of its step)"), "{stderr}");
+    let step = stopped_at(&first);
+    assert!(step >= 750, "stopped at {step}");
+    assert_eq!(state(&first).unwrap(), RunState::Stopped { step }, "the run ended, its newest checkpoint the step it stopped at");
+    assert_eq!(state(&second).unwrap(), RunState::Pending, "no run starts after Ctrl-C");
+}
+
+/// The processes whose parent is `pid`, from /proc.
+#[cfg(target_os = "linux")]
+fn children_of(pid: u32) -> Vec<u32> {
+    let parent = |stat: &str| stat.rsplit_once(") ").and_then(|(_, rest)| rest.split(' ').nth(1)?.parse::<u32>().ok());
+    fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter_map(|entry| entry.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|child| fs::read_to_string(format!("/proc/{child}/stat")).ok().as_deref().and_then(parent) == Some(pid))
+        .collect()
+}
+
+/// A run of a local sweep stopped on its own (SIGTERM to its trainer) is a stop too: the sweep starts
+/// no run after it.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_run_stopped_on_its_own_starts_no_other_run_of_the_sweep() {
+    let dir = tempfile::tempdir().unwrap();
+    let (sweep, first, second) = a_sweep_training_its_first_run(dir.path());
+    let trainers = children_of(sweep.id());
+    assert_eq!(trainers.len(), 1, "one run at a time: {trainers:?}");
+    // SAFETY: kill() on the sweep's running child, which the sweep has not waited for.
+    unsafe { libc::kill(trainers[0] as libc::pid_t, libc::SIGTERM) };
+    let (code, stderr) = ended(sweep, &second);
+    assert_eq!(code, Some(143), "{stderr}");
+    assert_eq!(state(&first).unwrap(), RunState::Stopped { step: stopped_at(&first) });
+    assert_eq!(state(&second).unwrap(), RunState::Pending, "{stderr}");
+}
