@@ -8,7 +8,7 @@
 // `--profile` it also prints where the time goes (the functions with the most self time). With
 // `--vs DIR/web` (another checkout's built page) it replays both in turn, 30 frames at a time, and
 // prints the ratio of their per-frame medians pair by pair, which the machine's drift leaves
-// meaningful (as farm-bench's --vs does for whole commands), and nothing else (no profile, no live play).
+// meaningful (as whole commands run in turn are compared), and nothing else (no profile, no live play).
 import { resolve } from "node:path";
 import { launchChromium, openPlayground, serveWeb } from "./harness.mjs";
 

@@ -1,7 +1,7 @@
 // The page's forward pass alone, in Node: the bundled Pong model on one observation of its recording,
 // `FRAMES` times through the same wasm module the page loads (after scripts/build-web), then the conv
 // panel's maps of it and the preprocessing of one new frame. Prints each median in ms as a JSON line;
-// as a whole process it is what `farm-bench --vs` compares between two builds
+// as a whole process it is what a comparison of two builds times, the two run in turn
 // (`node tests/e2e/forward.mjs DIR` runs DIR's web/pkg).
 import { readFileSync } from "node:fs";
 import { gunzipSync } from "node:zlib";

@@ -284,7 +284,9 @@ pub mod simd {
 
     /// Register tiles, by output width: (vectors of columns, rows). AVX-512 has 32 registers, of
     /// which up to 28 accumulate; AVX2 has 16, of which 12 do; the rest hold a row of `b` and a
-    /// broadcast of `a`. The browser compiles WebAssembly's vectors to the same 16 registers but
+    /// broadcast of `a`. On AVX-512 a tile is at most two vectors wide, so that the block of `b` a
+    /// tile reads (256 rows of 32 columns, 32 KB) stays in the L1 cache; four vectors (64 KB) ran
+    /// the conv2 and conv3 products at half the speed (`train bench gemm`, AMD EPYC, Zen 4). The browser compiles WebAssembly's vectors to the same 16 registers but
     /// keeps some for itself: there a tile of 8 accumulators runs the forward pass in 0.63–0.68 ms
     /// against 0.83–0.94 for AVX2's 12 (`node tests/e2e/forward.mjs`, V8 in Node and in Chromium).
     fn tile_shape(n: usize) -> (usize, usize) {
@@ -292,8 +294,6 @@ pub mod simd {
             (2, 4)
         } else if cfg!(not(target_feature = "avx512f")) {
             (2, 6)
-        } else if n.is_multiple_of(64) {
-            (4, 7)
         } else if n.is_multiple_of(32) {
             (2, 14)
         } else {
@@ -348,7 +348,6 @@ pub mod simd {
                         }
                         #[cfg(target_feature = "avx512f")]
                         match nv {
-                            4 => dispatch!(4; 1 2 3 4 5 6 7),
                             2 => dispatch!(2; 1 2 3 4 5 6 7 8 9 10 11 12 13 14),
                             _ => dispatch!(1; 1 2 3 4 5 6 7 8 9 10 11 12 13 14),
                         }
@@ -402,7 +401,7 @@ pub mod simd {
     }
 
     /// c[R, LANES NV] = alpha * a[R, kc] b[kc, LANES NV] + beta * c, the accumulators in registers
-    /// (at most 14 rows of 4 vectors).
+    /// (at most 14 rows of 2 vectors).
     ///
     /// # Safety
     ///
@@ -423,7 +422,7 @@ pub mod simd {
         alpha: f32,
         beta: f32,
     ) {
-        const { assert!(R <= 14 && NV <= 4) };
+        const { assert!(R <= 14 && NV <= 2) };
         let mut acc = [[V::zero(); NV]; R];
         let (mut a, mut b) = (a, b);
         for _ in 0..kc {
