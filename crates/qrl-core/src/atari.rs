@@ -36,8 +36,9 @@ const BREAKOUT_BALL_Y: usize = 101;
 /// 0.25^4, so sixteen all fail with 0.25^64.
 const MAX_SERVE_STEPS: usize = 16;
 
+/// Written lowercase (`pong`); read in any case, in files as on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "lowercase", try_from = "String")]
 pub enum Game {
     Pong,
     Breakout,
@@ -76,6 +77,13 @@ impl std::str::FromStr for Game {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
         Game::ALL.into_iter().find(|g| g.name().eq_ignore_ascii_case(s)).ok_or_else(|| format!("unknown game {s:?}: use pong or breakout"))
+    }
+}
+
+impl TryFrom<String> for Game {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        s.parse()
     }
 }
 

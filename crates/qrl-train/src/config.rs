@@ -396,6 +396,10 @@ mod tests {
         let unnamed = resolve(None, None, Some("seed = 2"), &Table::new()).unwrap_err().to_string();
         assert!(unnamed.starts_with("--game is required"), "{unnamed}");
         assert_eq!(resolve(Some(Game::Pong), None, None, &Table::new()).unwrap().preset, DEFAULT_PRESET);
+        // In any case, as --game takes it.
+        assert_eq!(resolve(None, None, Some("game = \"Breakout\""), &Table::new()).unwrap().game, Game::Breakout);
+        let unknown = resolve(None, None, Some("game = \"tetris\""), &Table::new()).unwrap_err();
+        assert!(format!("{unknown:#}").contains("unknown game \"tetris\": use pong or breakout"), "{unknown:#}");
     }
 
     #[test]
