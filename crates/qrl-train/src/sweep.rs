@@ -56,7 +56,8 @@ pub struct SweepArgs {
     /// lines), for an estimate of the core-hours from its training loop's speed
     #[arg(long, requires = "dry_run", value_name = "FILE")]
     bench: Option<PathBuf>,
-    /// Run the runs here, N at a time, each with its share of the cores (QRL_THREADS)
+    /// Run the runs here, N at a time, each with its share of the cores (QRL_THREADS); Ctrl-C stops each
+    /// with a checkpoint, and the same command goes on
     #[arg(long, value_name = "N", conflicts_with = "slurm")]
     local: Option<usize>,
     /// Write OUT/sweep.sbatch, one Slurm job array of a task per run, and submit it with sbatch
