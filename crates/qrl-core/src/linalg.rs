@@ -286,9 +286,10 @@ pub mod simd {
     /// which up to 28 accumulate; AVX2 has 16, of which 12 do; the rest hold a row of `b` and a
     /// broadcast of `a`. On AVX-512 a tile is at most two vectors wide, so that the block of `b` a
     /// tile reads (256 rows of 32 columns, 32 KB) stays in the L1 cache; four vectors (64 KB) ran
-    /// the conv2 and conv3 products at half the speed (`train bench gemm`, AMD EPYC, Zen 4). The browser compiles WebAssembly's vectors to the same 16 registers but
-    /// keeps some for itself: there a tile of 8 accumulators runs the forward pass in 0.63–0.68 ms
-    /// against 0.83–0.94 for AVX2's 12 (`node tests/e2e/forward.mjs`, V8 in Node and in Chromium).
+    /// the conv2 and conv3 products at half the speed (`train bench gemm`, AMD EPYC, Zen 4). The
+    /// browser compiles WebAssembly's vectors to the same 16 registers but keeps some for itself:
+    /// there a tile of 8 accumulators runs the forward pass in 0.63–0.68 ms against 0.83–0.94 for
+    /// AVX2's 12 (`node tests/e2e/forward.mjs`, V8 in Node and in Chromium).
     fn tile_shape(n: usize) -> (usize, usize) {
         if cfg!(target_arch = "wasm32") {
             (2, 4)

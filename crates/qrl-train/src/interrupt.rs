@@ -53,7 +53,10 @@ pub fn stopped_by(code: i32) -> Option<i32> {
     #[cfg(unix)]
     return SIGNALS.into_iter().find(|&signal| code == i32::from(exit_code(signal)));
     #[cfg(not(unix))]
-    return None;
+    {
+        let _ = code;
+        None
+    }
 }
 
 /// Passes `signal` on to a child process, a trainer, which stops with a checkpoint as at Ctrl-C.
