@@ -1,8 +1,8 @@
 //! `train table DIR`: the paper's table from a sweep's runs. Per game and preset (a run under noise or
 //! shots apart from the exact ones), over the seeds:
 //! the final and the best mean return of 10 training episodes (mean ± std; the best is the highest
-//! `mean_10` the run logged, the final its last), and how many seeds reached the game's learned
-//! threshold; with `--eval N`, also `train eval` of each run's newest checkpoint over N episodes,
+//! `mean_10` the run logged, the final its last), how many seeds reached the game's learned
+//! threshold and at which environment step each first did; with `--eval N`, also `train eval` of each run's newest checkpoint over N episodes,
 //! kept in the run's eval.jsonl (and read back from there when it is already in it). Markdown on
 //! stdout, and CSV with `--csv`.
 
@@ -47,6 +47,8 @@ struct RunFigures {
     preset: String,
     final_mean: f64,
     best_mean: f64,
+    /// `(env_step, mean_10)` of each episode from the 10th on.
+    course: Vec<(u64, f64)>,
     steps: u64,
     /// The mean return of `train eval` of the newest checkpoint, with `--eval`.
     eval_mean: Option<f64>,
@@ -74,15 +76,23 @@ fn figures(dir: &Path) -> Result<Option<RunFigures>> {
     let config = TrainConfig::read_run(dir)?;
     let episodes = CsvFile::read(&dir.join("episodes.csv"))?;
     let (mean, step) = (episodes.column("mean_10")?, episodes.column("env_step")?);
-    let mut means = Vec::new();
+    let mut course = Vec::new();
     let mut last_step = 0.0;
     for row in episodes.rows.iter().skip(9) {
-        means.push(episodes.number(row, mean)?.with_context(|| format!("{} line {}: no mean_10", episodes.path().display(), row.line))?);
+        let mean = episodes.number(row, mean)?.with_context(|| format!("{} line {}: no mean_10", episodes.path().display(), row.line))?;
         last_step = episodes.number(row, step)?.unwrap_or(last_step);
+        course.push((last_step as u64, mean));
     }
-    let Some(&final_mean) = means.last() else { return Ok(None) };
-    let best_mean = means.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    Ok(Some(RunFigures { game: config.game, preset: config.setting(), final_mean, best_mean, steps: last_step as u64, eval_mean: None }))
+    let Some(&(steps, final_mean)) = course.last() else { return Ok(None) };
+    let best_mean = course.iter().map(|&(_, mean)| mean).fold(f64::NEG_INFINITY, f64::max);
+    Ok(Some(RunFigures { game: config.game, preset: config.setting(), final_mean, best_mean, course, steps, eval_mean: None }))
+}
+
+impl RunFigures {
+    /// The environment step of the first episode whose 10-episode mean reached `threshold`.
+    fn reached_at(&self, threshold: f64) -> Option<u64> {
+        self.course.iter().find(|&&(_, mean)| mean >= threshold).map(|&(step, _)| step)
+    }
 }
 
 /// The file where a run keeps its evaluations, one `train eval --json` line each.
@@ -161,7 +171,7 @@ pub fn run(args: TableArgs) -> Result<()> {
         groups.entry((f.game.name().to_string(), f.preset.clone())).or_default().push(f);
     }
     bar.finish_and_clear();
-    let mut header = vec!["game", "preset", "seeds", "final_mean", "final_std", "best_mean", "best_std", "learned", "steps"];
+    let mut header = vec!["game", "preset", "seeds", "final_mean", "final_std", "best_mean", "best_std", "learned", "learned_at", "steps"];
     if args.eval.is_some() {
         header.extend(["eval_mean", "eval_std", "evaluated"]);
     }
@@ -170,7 +180,8 @@ pub fn run(args: TableArgs) -> Result<()> {
         let (final_mean, final_std) = mean_std(&runs.iter().map(|r| r.final_mean).collect::<Vec<_>>());
         let (best_mean, best_std) = mean_std(&runs.iter().map(|r| r.best_mean).collect::<Vec<_>>());
         let threshold = if game == "pong" { args.learned_pong } else { args.learned_breakout };
-        let learned = runs.iter().filter(|r| r.best_mean >= threshold).count();
+        let mut learned_at: Vec<u64> = runs.iter().filter_map(|r| r.reached_at(threshold)).collect();
+        learned_at.sort_unstable();
         let steps = runs.iter().map(|r| r.steps).min().unwrap_or(0);
         let mut row = vec![
             game.clone(),
@@ -180,7 +191,8 @@ pub fn run(args: TableArgs) -> Result<()> {
             format!("{final_std:.1}"),
             format!("{best_mean:.1}"),
             format!("{best_std:.1}"),
-            format!("{learned}/{}", runs.len()),
+            format!("{}/{}", learned_at.len(), runs.len()),
+            learned_at.iter().map(u64::to_string).collect::<Vec<_>>().join(" "),
             steps.to_string(),
         ];
         if args.eval.is_some() {
@@ -194,16 +206,20 @@ pub fn run(args: TableArgs) -> Result<()> {
     println!("| game | preset | seeds | final 10-episode mean | best 10-episode mean | learned | steps (fewest) |{eval_title}");
     println!("| --- | --- | --- | --- | --- | --- | --- |{}", if args.eval.is_some() { " --- |" } else { "" });
     for row in &rows {
+        let learned = if row[8].is_empty() { row[7].clone() } else { format!("{} at {}", row[7], row[8].replace(' ', ", ")) };
         let mut line = format!(
-            "| {} | {} | {} | {} ± {} | {} ± {} | {} | {} |",
-            row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8]
+            "| {} | {} | {} | {} ± {} | {} ± {} | {learned} | {} |",
+            row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[9]
         );
         if args.eval.is_some() {
-            line.push_str(&format!(" {} ± {} ({}) |", row[9], row[10], row[11]));
+            line.push_str(&format!(" {} ± {} ({}) |", row[10], row[11], row[12]));
         }
         println!("{line}");
     }
-    println!("\nlearned: the best 10-episode mean reached {} (Pong) or {} (Breakout)", args.learned_pong, args.learned_breakout);
+    println!(
+        "\nlearned: the 10-episode mean reached {} (Pong) or {} (Breakout), at the environment step of each seed's first such episode",
+        args.learned_pong, args.learned_breakout
+    );
     if let Some(n) = args.eval {
         println!(
             "evaluated: `train eval` of each run's newest checkpoint, {} at epsilon {}, seed 0, its circuit read as the run trained it (kept in each run's {EVALUATIONS})",

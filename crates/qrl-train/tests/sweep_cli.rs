@@ -157,13 +157,19 @@ fn the_table_gives_each_presets_mean_and_spread_over_seeds_by_hand() {
     let out = train(&["table", dir.path().to_str().unwrap(), "--csv", csv.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(text.contains("| pong | q-baseline | 2 | 13.0 ± 4.0 | 14.0 ± 5.0 | 1/2 | 1200 |"), "{text}");
+    assert!(text.contains("| pong | q-baseline | 2 | 13.0 ± 4.0 | 14.0 ± 5.0 | 1/2 at 1100 | 1200 |"), "{text}");
     assert!(text.contains("| pong | c-baseline | 1 | 3.0 ± 0.0 | 3.0 ± 0.0 | 0/1 | 1000 |"), "{text}");
     assert!(
         text.contains("| pong | q-baseline --noise 0.001,0,0,0.01 --shots 1000 | 1 | -15.0 ± 0.0 | -15.0 ± 0.0 | 0/1 | 1000 |"),
         "{text}"
     );
     assert!(text.contains("1 of 5 runs have fewer than 10 episodes"), "{text}");
+    let lower = train(&["table", dir.path().to_str().unwrap(), "--learned-pong", "9"]);
+    let lower = String::from_utf8_lossy(&lower.stdout);
+    assert!(
+        lower.contains("| pong | q-baseline | 2 | 13.0 ± 4.0 | 14.0 ± 5.0 | 2/2 at 1100, 1200 |"),
+        "each seed's first episode at 9: {lower}"
+    );
     let table = fs::read_to_string(&csv).unwrap();
     let png = dir.path().join("presets.png");
     let plot = |by: &str| {
@@ -176,8 +182,8 @@ fn the_table_gives_each_presets_mean_and_spread_over_seeds_by_hand() {
     assert!(by_preset.contains("pong q-baseline --noise 0.001,0,0,0.01 --shots 1000 (1 run)"), "{by_preset}");
     let by_run = plot("run");
     assert!(by_run.contains("pong-q-baseline-seed1 (1 run)") && by_run.contains("pong-q-baseline-seed2 (1 run)"), "{by_run}");
-    assert!(table.starts_with("game,preset,seeds,final_mean,final_std,best_mean,best_std,learned,steps\n"), "{table}");
-    assert!(table.contains("pong,q-baseline,2,13.0,4.0,14.0,5.0,1/2,1200\n"), "{table}");
+    assert!(table.starts_with("game,preset,seeds,final_mean,final_std,best_mean,best_std,learned,learned_at,steps\n"), "{table}");
+    assert!(table.contains("pong,q-baseline,2,13.0,4.0,14.0,5.0,1/2,1100,1200\n"), "{table}");
     assert!(table.contains("pong,\"q-baseline --noise 0.001,0,0,0.01 --shots 1000\",1,-15.0,"), "the setting is one quoted field: {table}");
 }
 
