@@ -189,6 +189,9 @@ fn main() -> ExitCode {
 }
 
 #[cfg(test)]
+mod docs_tests;
+
+#[cfg(test)]
 mod tests {
     use super::Cli;
     use clap::CommandFactory;
