@@ -68,6 +68,12 @@ pub struct TrainConfig {
     pub checkpoint_every: u64,
     /// Keep the replay memory with the newest checkpoint, so that a resumed run continues exactly
     pub save_replay: bool,
+    /// End the run, with a checkpoint, once its conv stack has been dead this many environment
+    /// steps: no minibatch in them had a conv feature above zero, so no gradient reached the conv
+    /// layers and the Q-values did not depend on the screen (0: never, the paper's protocol); with
+    /// --resume it may change
+    #[serde(default)]
+    pub stop_dead_after: u64,
 }
 
 impl TrainConfig {
@@ -93,6 +99,7 @@ impl TrainConfig {
             latent_every: default_latent_every(),
             checkpoint_every: 50_000,
             save_replay: true,
+            stop_dead_after: 0,
         }
     }
 

@@ -98,13 +98,19 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
     let flags = &args.overrides.0;
     let (config, dir, start) = if let Some(dir) = &args.resume {
         let mut config = config::TrainConfig::read_run(dir)?;
-        if !flags.is_empty() {
-            let (Some(steps), 1) = (flags.get("total_steps").and_then(toml::Value::as_integer), flags.len()) else {
-                bail!("a resumed run keeps its config; only --steps may change it");
+        // What decides when a run ends may change; how it trains may not.
+        for (key, value) in flags {
+            let (target, flag) = match key.as_str() {
+                "total_steps" => (&mut config.total_steps, "--steps"),
+                "stop_dead_after" => (&mut config.stop_dead_after, "--stop-dead-after"),
+                _ => bail!("a resumed run keeps its config; only --steps and --stop-dead-after may change it"),
             };
-            config.total_steps = u64::try_from(steps).map_err(|_| anyhow::anyhow!("--steps must be positive, got {steps}"))?;
-            config.validate()?;
+            *target = value
+                .as_integer()
+                .and_then(|v| u64::try_from(v).ok())
+                .ok_or_else(|| anyhow::anyhow!("{flag} must be a whole number of steps, got {value}"))?;
         }
+        config.validate()?;
         (config, dir.clone(), run::Start::Resume { checkpoint: args.checkpoint.clone() })
     } else {
         let file = match &args.config {
@@ -149,6 +155,18 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
                 dir.display()
             );
             Ok(ExitCode::from(interrupt::exit_code(signal)))
+        }
+        run::Ending::StackDied { since } => {
+            eprintln!(
+                "stopped at step {} of {}: not one conv feature was above zero in any minibatch since env step {since} \
+                 (stop_dead_after = {}), so no gradient reached the conv layers and the run would not learn; checkpoint \
+                 written; train --resume {} --stop-dead-after 0 trains it on regardless",
+                run.step(),
+                config.total_steps,
+                config.stop_dead_after,
+                dir.display()
+            );
+            Ok(ExitCode::SUCCESS)
         }
     }
 }

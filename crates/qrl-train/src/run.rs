@@ -32,6 +32,9 @@ pub enum Ending {
     Finished,
     /// Before `total_steps`, asked to stop by this signal (see [`crate::interrupt`]).
     Interrupted { signal: i32 },
+    /// Before `total_steps`: its conv stack had been dead since env step `since` for
+    /// `stop_dead_after` steps.
+    StackDied { since: u64 },
 }
 
 /// Where a run starts.
@@ -67,13 +70,13 @@ pub struct Run {
 }
 
 /// Said once per session when a whole logging interval of updates saw no live conv feature: the
-/// run goes on (it is the user's to stop), but it will not learn.
+/// run goes on (unless `stop_dead_after` ends it), but it will not learn.
 fn dead_stack_warning(step: u64, updates: u64) -> String {
     format!(
         "warning: at env step {step}, not one conv feature was above zero in the last {updates} minibatches \
          (features_active 0 in train.csv): the conv stack's ReLUs died, the Q-values no longer depend on the screen, \
          and no gradient reaches the conv layers. The c-baseline runs that stayed at -21 did this and did not \
-         recover; consider stopping this run and trying another seed."
+         recover; consider stopping this run and trying another seed (stop_dead_after ends such a run by itself)."
     )
 }
 
@@ -170,10 +173,14 @@ impl Run {
         crate::eval::act(&mut self.learner.online, &self.stack, &mut self.explore, epsilon, &mut self.observation)
     }
 
-    /// Trains until `total_steps`, or until [`crate::interrupt`] says a signal asked it to stop,
-    /// showing progress when `progress`.
+    /// Trains until `total_steps`, until [`crate::interrupt`] says a signal asked it to stop, or
+    /// until its conv stack has been dead for `stop_dead_after` steps, showing progress when
+    /// `progress`.
     pub fn train(&mut self, progress: bool) -> Result<Ending> {
         let config = self.config.clone();
+        if let Some(since) = self.stack_died() {
+            return Ok(Ending::StackDied { since });
+        }
         let schedule = config.epsilon();
         let bar = if progress { ProgressBar::new(config.total_steps) } else { ProgressBar::hidden() };
         bar.set_style(
@@ -215,6 +222,8 @@ impl Run {
                 interval.max_q += stats.mean_max_q;
                 interval.active_features += stats.active_features;
                 interval.dead_updates += u64::from(stats.active_features == 0.0);
+                let dead_since = self.counters.dead_since.unwrap_or(step);
+                self.counters.dead_since = (stats.active_features == 0.0).then_some(dead_since);
                 let latent = self.learner.online.latent();
                 if !latent.is_empty() {
                     if interval.latent_count == 0 {
@@ -259,9 +268,27 @@ impl Run {
                 bar.abandon();
                 return Ok(Ending::Interrupted { signal });
             }
+            if let Some(since) = self.stack_died() {
+                if !checkpoint_due {
+                    self.checkpoint()?;
+                }
+                bar.abandon();
+                return Ok(Ending::StackDied { since });
+            }
         }
         bar.finish();
         Ok(Ending::Finished)
+    }
+
+    /// The env step since which the conv stack has been dead, once that ends the run: before
+    /// `total_steps`, after `stop_dead_after` steps of it.
+    fn stack_died(&self) -> Option<u64> {
+        let ends = self.counters.step < self.config.total_steps && self.counters.dead_for(self.config.stop_dead_after);
+        if ends {
+            self.counters.dead_since
+        } else {
+            None
+        }
     }
 
     fn status(&self, epsilon: f64) -> String {

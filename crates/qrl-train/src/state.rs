@@ -38,6 +38,10 @@ pub struct Counters {
     pub recent_returns: VecDeque<f64>,
     /// Seconds spent in earlier sessions of this run.
     pub elapsed: f64,
+    /// The env step of the first of the updates, up to the last one, whose minibatches had not
+    /// one conv feature above zero; None when the last update saw one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dead_since: Option<u64>,
 }
 
 impl Counters {
@@ -47,6 +51,12 @@ impl Counters {
             return f64::NAN;
         }
         self.recent_returns.iter().rev().take(n).sum::<f64>() / n as f64
+    }
+
+    /// Whether the conv stack has been dead for at least `steps` environment steps (never when
+    /// `steps` is 0): what ends a run with `stop_dead_after`.
+    pub fn dead_for(&self, steps: u64) -> bool {
+        steps > 0 && self.dead_since.is_some_and(|since| self.step - since >= steps)
     }
 }
 
@@ -200,9 +210,7 @@ impl RunState {
     /// everything.
     pub fn decode(bytes: &[u8], layout: &StateLayout) -> Result<Self, StateError> {
         let tensors = SafeTensors::deserialize(bytes).map_err(|e| StateError::Unreadable(e.to_string()))?;
-        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| StateError::Unreadable(e.to_string()))?;
-        let json = header.metadata().as_ref().and_then(|m| m.get(METADATA_KEY)).ok_or(StateError::NotOurs)?;
-        let meta: StateMeta = serde_json::from_str(json).map_err(|e| StateError::Metadata(e.to_string()))?;
+        let meta = read_meta(bytes)?;
         check_counters(&meta, layout.step)?;
 
         let mut unread: Vec<&str> = tensors.names();
@@ -295,6 +303,18 @@ impl RunState {
     }
 }
 
+/// The metadata of a state file.
+fn read_meta(bytes: &[u8]) -> Result<StateMeta, StateError> {
+    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| StateError::Unreadable(e.to_string()))?;
+    let json = header.metadata().as_ref().and_then(|m| m.get(METADATA_KEY)).ok_or(StateError::NotOurs)?;
+    serde_json::from_str(json).map_err(|e| StateError::Metadata(e.to_string()))
+}
+
+/// The counters of a state file alone, from its metadata, for what the sweep says of a run.
+pub fn read_counters(bytes: &[u8]) -> Result<Counters, StateError> {
+    Ok(read_meta(bytes)?.counters)
+}
+
 /// The counters against each other and the step of the weights: a step makes at most one update
 /// and ends at most one episode.
 fn check_counters(meta: &StateMeta, step: u64) -> Result<(), StateError> {
@@ -319,6 +339,9 @@ fn check_counters(meta: &StateMeta, step: u64) -> Result<(), StateError> {
     at_most("counters.updates", c.updates, c.step, "the steps taken")?;
     at_most("counters.episodes", c.episodes, c.step, "the steps taken")?;
     at_most("counters.episode_length", c.episode_length, c.step, "the steps taken")?;
+    if let Some(since) = c.dead_since {
+        at_most("counters.dead_since", since, c.step, "the steps taken")?;
+    }
     let kept = c.recent_returns.len() as u64;
     at_most("counters.recent_returns' length", kept, c.episodes.min(RECENT_RETURNS as u64), "the episodes it can hold")?;
     finite("counters.episode_return", c.episode_return)?;

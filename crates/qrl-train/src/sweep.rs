@@ -393,7 +393,7 @@ fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<ExitCode>
     let exe = std::env::current_exe().context("finding the train binary")?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let threads = (cores / parallel).max(1);
-    let todo: Vec<&SweepRun> = runs.iter().filter(|run| state(&out.join(&run.name)).map_or(true, |s| s != RunState::Done)).collect();
+    let todo: Vec<&SweepRun> = runs.iter().filter(|run| state(&out.join(&run.name)).map_or(true, |s| !s.is_done())).collect();
     let bar = ProgressBar::new(runs.len() as u64);
     bar.set_style(ProgressStyle::with_template("runs {pos}/{len} done  {msg}").expect("a valid template"));
     bar.set_position((runs.len() - todo.len()) as u64);
@@ -475,7 +475,20 @@ pub enum RunState {
         step: u64,
     },
     Done,
+    /// Ended at `step` by `stop_dead_after`: its conv stack had been dead since env step `since`.
+    StackDied {
+        step: u64,
+        since: u64,
+    },
     Failed(String),
+}
+
+impl RunState {
+    /// Whether the run has ended as its config says it should: at `total_steps`, or earlier by
+    /// `stop_dead_after`.
+    pub fn is_done(&self) -> bool {
+        matches!(self, RunState::Done | RunState::StackDied { .. })
+    }
 }
 
 /// The environment step and speed of the last row of a run's train.csv, if it has one.
@@ -501,6 +514,9 @@ pub fn state(dir: &Path) -> Result<RunState> {
     if step >= config.total_steps {
         return Ok(RunState::Done);
     }
+    if let Some(since) = stack_died_since(dir, &config) {
+        return Ok(RunState::StackDied { step, since });
+    }
     let last_error = std::fs::read_to_string(dir.join(RUN_LOG))
         .ok()
         .and_then(|log| log.lines().rev().find(|l| l.starts_with("error:")).map(String::from));
@@ -508,6 +524,21 @@ pub fn state(dir: &Path) -> Result<RunState> {
         Some(error) => RunState::Failed(error),
         None => RunState::Stopped { step },
     })
+}
+
+/// The env step since which the newest checkpoint's conv stack had been dead, when that ended the
+/// run (`stop_dead_after`).
+fn stack_died_since(dir: &Path, config: &TrainConfig) -> Option<u64> {
+    if config.stop_dead_after == 0 {
+        return None;
+    }
+    let (_, checkpoint) = persist::newest_checkpoint(dir)?;
+    let counters = crate::state::read_counters(&std::fs::read(checkpoint.join(persist::STATE_FILE)).ok()?).ok()?;
+    if counters.dead_for(config.stop_dead_after) {
+        counters.dead_since
+    } else {
+        None
+    }
 }
 
 /// Slurm's word on one task of a submitted sweep.
@@ -564,11 +595,14 @@ fn status(dir: &Path) -> Result<()> {
             }
             RunState::Stopped { step } => format!("stopped at step {step} of {}", run.total_steps),
             RunState::Done => "done".to_string(),
+            RunState::StackDied { step, since } => {
+                format!("done at step {step} of {}: its conv stack was dead from step {since} (stop_dead_after)", run.total_steps)
+            }
             RunState::Failed(error) => format!("failed: {error}"),
         };
         // Why a task that left the queue left its run unfinished: a time limit, memory, a node.
         if let Some(SlurmState { state, queued: false }) = task {
-            if folder != RunState::Done && state != "COMPLETED" {
+            if !folder.is_done() && state != "COMPLETED" {
                 line.push_str(&format!(" (Slurm: {})", state.to_lowercase()));
             }
         }

@@ -176,6 +176,11 @@ fn every_metadata_field_out_of_range_is_named() {
             "counters.recent_returns' length is 101, more than the episodes it can hold",
         ),
         ("elapsed", Box::new(|m| m["counters"]["elapsed"] = (-1.0).into()), "counters.elapsed is -1, a negative time"),
+        (
+            "dead since",
+            Box::new(|m| m["counters"]["dead_since"] = 1201.into()),
+            "counters.dead_since is 1201, more than the steps taken (1200)",
+        ),
         ("adam step", Box::new(|m| m["adam_step"] = 10_000.into()), "adam_step is 10000, more than the run's updates"),
         ("interval", Box::new(|m| m["interval"]["updates"] = 10_000.into()), "interval.updates is 10000, more than the run's updates"),
         (

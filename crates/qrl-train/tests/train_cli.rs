@@ -606,6 +606,57 @@ fn an_unwritable_run_folder_is_an_error_naming_it() {
     assert!(stderr.contains("creating the run folder /proc/qrl-run"), "{stderr}");
 }
 
+/// Kills every conv3 feature in the run's latest checkpoint: its inputs are at most a few units,
+/// so no batch lifts one above zero.
+fn kill_conv_stack(run: &Path) {
+    let model_path = run.join("checkpoints/latest/model.safetensors");
+    let (mut net, info) = qrl_core::checkpoint::load(&std::fs::read(&model_path).unwrap()).unwrap();
+    let bias = net.params_mut().into_iter().find(|p| p.name == "conv3.bias").expect("the model has conv3.bias");
+    bias.value.iter_mut().for_each(|b| *b = -1000.0);
+    std::fs::write(&model_path, qrl_core::checkpoint::save(&net, &info)).unwrap();
+}
+
+/// With `stop_dead_after`, a run whose conv stack has been dead that long ends there with a
+/// checkpoint, as done (a sweep starts no other run in its place), and stays ended when resumed
+/// until the key is set to 0.
+#[test]
+fn stop_dead_after_ends_a_run_whose_conv_stack_died_and_the_sweep_counts_it_done() {
+    use qrl_train::sweep::{state, RunState};
+    let root = tempfile::tempdir().unwrap();
+    let run = root.path().join("run");
+    let dir = run.to_str().unwrap();
+    ok(train(&[&SMALL[..], &["--seed", "5", "--steps", "600", "--stop-dead-after", "300", "--out", dir]].concat()));
+    assert_eq!(state(&run).unwrap(), RunState::Done, "a live stack: the run ended at its total_steps");
+    kill_conv_stack(&run);
+
+    // The first update on the dead stack is at step 604 (learning every 4 steps), 300 steps before 904.
+    let dead = train(&["--resume", dir, "--steps", "2000", "--quiet"]);
+    let stderr = String::from_utf8_lossy(&dead.stderr).into_owned();
+    assert!(dead.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("stopped at step 904 of 2000: not one conv feature was above zero in any minibatch since env step 604"),
+        "{stderr}"
+    );
+    assert!(stderr.contains(&format!("train --resume {dir} --stop-dead-after 0")), "says how to go on: {stderr}");
+    assert!(run.join("checkpoints/step-00000904").is_dir(), "a checkpoint of the step it ended at");
+    assert_eq!(state(&run).unwrap(), RunState::StackDied { step: 904, since: 604 });
+    assert!(state(&run).unwrap().is_done());
+
+    let rows = train_rows(&run);
+    let again = train(&["--resume", dir, "--quiet"]);
+    let stderr = String::from_utf8_lossy(&again.stderr).into_owned();
+    assert!(again.status.success() && stderr.contains("stopped at step 904 of 2000"), "{stderr}");
+    assert_eq!(train_rows(&run), rows, "resumed, it trains no further");
+
+    let on = train(&["--resume", dir, "--stop-dead-after", "0", "--quiet"]);
+    let stderr = String::from_utf8_lossy(&on.stderr).into_owned();
+    assert!(on.status.success() && stderr.contains("done: 2000 steps"), "{stderr}");
+    assert_eq!(state(&run).unwrap(), RunState::Done);
+    let refused = train(&["--resume", dir, "--batch-size", "4"]);
+    let stderr = String::from_utf8_lossy(&refused.stderr).into_owned();
+    assert!(stderr.contains("only --steps and --stop-dead-after may change it"), "{stderr}");
+}
+
 /// A conv stack whose ReLUs all died cannot recover (no gradient reaches it), so the trainer says
 /// so, once, and goes on; a healthy run says nothing.
 #[test]
@@ -615,13 +666,7 @@ fn a_conv_stack_that_died_is_reported_once_and_the_run_goes_on() {
     let healthy = train(&[&SMALL[..], &["--seed", "5", "--steps", "600", "--out", run.to_str().unwrap()]].concat());
     let stderr = String::from_utf8_lossy(&healthy.stderr).into_owned();
     assert!(healthy.status.success() && !stderr.contains("warning"), "{stderr}");
-    // Kill every conv3 feature: its inputs are at most a few units, so no batch lifts one above zero.
-    let model_path = run.join("checkpoints/latest/model.safetensors");
-    let (mut net, info) = qrl_core::checkpoint::load(&std::fs::read(&model_path).unwrap()).unwrap();
-    let bias = net.params_mut().into_iter().find(|p| p.name == "conv3.bias").expect("the model has conv3.bias");
-    bias.value.iter_mut().for_each(|b| *b = -1000.0);
-    std::fs::write(&model_path, qrl_core::checkpoint::save(&net, &info)).unwrap();
-
+    kill_conv_stack(&run);
     let dead = train(&["--resume", run.to_str().unwrap(), "--steps", "1400", "--quiet"]);
     let stderr = String::from_utf8_lossy(&dead.stderr).into_owned();
     assert!(dead.status.success(), "{stderr}");
