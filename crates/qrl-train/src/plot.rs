@@ -4,7 +4,9 @@
 //! the mean of their rolling means with a one-standard-deviation band. Settings come in the order
 //! of the paper's table, coloured as its figures (the first blue, the second grey), and published
 //! curves (`--reference`, e.g. the paper's own in `results/paper/`) can be drawn under them,
-//! dashed. `--latent` draws the other figure of training the paper shows, the latent features'
+//! dashed. A run that `stop_dead_after` ended (its conv stack dead, so its policy could not
+//! change again) is held at its last rolling mean to its `total_steps`, dashed, so that the band
+//! over its setting's runs neither stops nor drops it there. `--latent` draws the other figure of training the paper shows, the latent features'
 //! distributions (see `plot_latent`).
 
 use crate::csv_file::CsvFile;
@@ -123,6 +125,9 @@ struct Curve {
     order: usize,
     /// (env step at the episode's end, return)
     episodes: Vec<(f64, f64)>,
+    /// For a run ended by a dead conv stack: the step its last rolling mean is held to, its
+    /// `total_steps`.
+    held_until: Option<f64>,
 }
 
 fn read_run(dir: &Path) -> Result<Curve> {
@@ -136,11 +141,13 @@ fn read_run(dir: &Path) -> Result<Curve> {
             _ => bail!("{} line {}: an episode needs its env_step and return", table.path().display(), row.line),
         }
     }
+    let stack_died = matches!(crate::sweep::state(dir), Ok(crate::sweep::RunState::StackDied { .. }));
     Ok(Curve {
         setting: format!("{} {}", config.game, config.setting()),
         game: config.game.name().into(),
         order: preset_order(&config.preset),
         episodes,
+        held_until: stack_died.then_some(config.total_steps as f64),
     })
 }
 
@@ -210,7 +217,7 @@ pub fn run(args: PlotArgs) -> Result<()> {
         settings.entry((c.game.clone(), c.order, c.setting.clone())).or_default().push(c);
     }
     // The runs set the x range, so a longer published curve is cut at the runs' end.
-    let max_step = curves.iter().flat_map(|c| c.episodes.iter().map(|e| e.0)).fold(1.0, f64::max);
+    let max_step = curves.iter().flat_map(|c| c.episodes.iter().map(|e| e.0).chain(c.held_until)).fold(1.0, f64::max);
     let mut references: Vec<Reference> = args.reference.iter().map(|p| read_reference(p)).collect::<Result<_>>()?;
     for reference in &mut references {
         reference.scale_steps(args.reference_step_scale);
@@ -267,6 +274,21 @@ pub fn run(args: PlotArgs) -> Result<()> {
             let color = palette[k % palette.len()];
             let window = args.window.unwrap_or(if runs[0].game == "breakout" { 250 } else { 10 });
             let means: Vec<Vec<(f64, f64)>> = runs.iter().map(|r| rolling(&r.episodes, window)).collect();
+            // Each run's mean as the band reads it: a run ended by a dead stack held to its end.
+            let mut held = means.clone();
+            let mut labelled = false;
+            for (m, run) in held.iter_mut().zip(runs.iter()) {
+                if let (Some(until), Some(&(end, last))) = (run.held_until, m.last()) {
+                    let style = color.mix(0.6).stroke_width(2);
+                    let drawn = chart.draw_series(DashedLineSeries::new([(end, last), (until, last)], 6, 4, style))?;
+                    if !std::mem::replace(&mut labelled, true) {
+                        drawn
+                            .label(format!("{setting}: conv stack dead, held"))
+                            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 8, y)], color.mix(0.6).stroke_width(2)));
+                    }
+                    m.push((until, last));
+                }
+            }
             if runs.len() == 1 {
                 chart.draw_series(LineSeries::new(runs[0].episodes.iter().copied(), color.mix(0.25).stroke_width(1)))?;
                 chart
@@ -283,7 +305,7 @@ pub fn run(args: PlotArgs) -> Result<()> {
             let grid: Vec<f64> = (0..=300).map(|i| max_step * i as f64 / 300.0).collect();
             let mut band = Vec::new();
             for &step in &grid {
-                let values: Vec<f64> = means.iter().filter_map(|m| at(m, step)).collect();
+                let values: Vec<f64> = held.iter().filter_map(|m| at(m, step)).collect();
                 if values.len() == runs.len() {
                     let mean = values.iter().sum::<f64>() / values.len() as f64;
                     let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt();
@@ -312,6 +334,11 @@ pub fn run(args: PlotArgs) -> Result<()> {
         })
         .collect();
     println!("wrote {}: {}", args.out.display(), drawn.join(", "));
+    for (curve, folder) in curves.iter().zip(&folders) {
+        if let (Some(until), Some(&(end, _))) = (curve.held_until, curve.episodes.last()) {
+            println!("{}: its conv stack died; held at its last mean from step {end} to {until}, dashed", folder.display());
+        }
+    }
     Ok(())
 }
 

@@ -617,8 +617,8 @@ fn kill_conv_stack(run: &Path) {
 }
 
 /// With `stop_dead_after`, a run whose conv stack has been dead that long ends there with a
-/// checkpoint, as done (a sweep starts no other run in its place), and stays ended when resumed
-/// until the key is set to 0.
+/// checkpoint, as done (a sweep starts no other run in its place; its figure holds it to its end),
+/// and stays ended when resumed until the key is set to 0.
 #[test]
 fn stop_dead_after_ends_a_run_whose_conv_stack_died_and_the_sweep_counts_it_done() {
     use qrl_train::sweep::{state, RunState};
@@ -641,6 +641,9 @@ fn stop_dead_after_ends_a_run_whose_conv_stack_died_and_the_sweep_counts_it_done
     assert!(run.join("checkpoints/step-00000904").is_dir(), "a checkpoint of the step it ended at");
     assert_eq!(state(&run).unwrap(), RunState::StackDied { step: 904, since: 604 });
     assert!(state(&run).unwrap().is_done());
+    let png = root.path().join("returns.png");
+    let plotted = ok(train(&["plot", dir, "--out", png.to_str().unwrap()]));
+    assert!(plotted.contains("its conv stack died; held at its last mean from step") && plotted.contains("to 2000, dashed"), "{plotted}");
 
     let rows = train_rows(&run);
     let again = train(&["--resume", dir, "--quiet"]);
