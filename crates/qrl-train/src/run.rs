@@ -283,12 +283,8 @@ impl Run {
     /// The env step since which the conv stack has been dead, once that ends the run: before
     /// `total_steps`, after `stop_dead_after` steps of it.
     fn stack_died(&self) -> Option<u64> {
-        let ends = self.counters.step < self.config.total_steps && self.counters.dead_for(self.config.stop_dead_after);
-        if ends {
-            self.counters.dead_since
-        } else {
-            None
-        }
+        let before_the_end = self.counters.step < self.config.total_steps;
+        self.counters.dead_since_for(self.config.stop_dead_after).filter(|_| before_the_end)
     }
 
     fn status(&self, epsilon: f64) -> String {

@@ -53,10 +53,10 @@ impl Counters {
         self.recent_returns.iter().rev().take(n).sum::<f64>() / n as f64
     }
 
-    /// Whether the conv stack has been dead for at least `steps` environment steps (never when
-    /// `steps` is 0): what ends a run with `stop_dead_after`.
-    pub fn dead_for(&self, steps: u64) -> bool {
-        steps > 0 && self.dead_since.is_some_and(|since| self.step - since >= steps)
+    /// The env step since which the conv stack has been dead, once that has lasted at least
+    /// `steps` environment steps (never when `steps` is 0): what ends a run with `stop_dead_after`.
+    pub fn dead_since_for(&self, steps: u64) -> Option<u64> {
+        self.dead_since.filter(|&since| steps > 0 && self.step - since >= steps)
     }
 }
 

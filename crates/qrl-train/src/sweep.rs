@@ -534,11 +534,7 @@ fn stack_died_since(dir: &Path, config: &TrainConfig) -> Option<u64> {
     }
     let (_, checkpoint) = persist::newest_checkpoint(dir)?;
     let counters = crate::state::read_counters(&std::fs::read(checkpoint.join(persist::STATE_FILE)).ok()?).ok()?;
-    if counters.dead_for(config.stop_dead_after) {
-        counters.dead_since
-    } else {
-        None
-    }
+    counters.dead_since_for(config.stop_dead_after)
 }
 
 /// Slurm's word on one task of a submitted sweep.
