@@ -344,11 +344,13 @@ fn value_name(value: &Value) -> String {
 }
 
 /// Each run's folder with its resolved config, and the manifest; a folder that already holds a run
-/// of another config is refused, so that a sweep file changed by mistake cannot mix runs.
+/// of another config is refused, so that a sweep file changed by mistake cannot mix runs. Configs
+/// are compared as configs, not as text: a folder written before a key with a default existed
+/// holds the same config as one that writes that key.
 fn write(out: &Path, runs: &[(SweepRun, TrainConfig)]) -> Result<()> {
     for (run, config) in runs {
         if let Ok(existing) = std::fs::read_to_string(out.join(&run.name).join(RUN_CONFIG)) {
-            if existing != config.to_toml() {
+            if TrainConfig::from_toml(&existing).ok().as_ref() != Some(config) {
                 bail!("{} holds run {} with another config: choose another --out, or remove it", out.display(), run.name);
             }
         }

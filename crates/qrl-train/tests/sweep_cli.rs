@@ -104,6 +104,14 @@ fn local_runs_every_run_and_a_second_call_leaves_finished_runs_alone() {
     assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
     assert_eq!(fs::read(out.join("pong-q-baseline-seed4/episodes.csv")).unwrap(), episodes, "a finished run is not trained again");
 
+    // A folder written before a key with a default existed holds the same config.
+    let kept = out.join("pong-q-baseline-seed4/sweep-run.toml");
+    let text = fs::read_to_string(&kept).unwrap();
+    assert!(text.contains("stop_dead_after = 0\n"), "{text}");
+    fs::write(&kept, text.replace("stop_dead_after = 0\n", "")).unwrap();
+    let older = train(&["sweep", file, "--out", out_arg, "--local", "2"]);
+    assert!(older.status.success(), "{}", String::from_utf8_lossy(&older.stderr));
+
     // The same folder with another config is refused before anything changes.
     fs::write(
         dir.path().join("other.toml"),
