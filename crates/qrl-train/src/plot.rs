@@ -6,8 +6,8 @@
 //! curves (`--reference`, e.g. the paper's own in `results/paper/`) can be drawn under them,
 //! dashed. A run that `stop_dead_after` ended (its conv stack dead, so its policy could not
 //! change again) is held at its last rolling mean to its `total_steps`, dashed, so that the band
-//! over its setting's runs neither stops nor drops it there. `--latent` draws the other figure of training the paper shows, the latent features'
-//! distributions (see `plot_latent`).
+//! over its setting's runs neither stops nor drops it there. `--latent` draws the other figure of
+//! training the paper shows, the latent features' distributions (see `plot_latent`).
 
 use crate::csv_file::CsvFile;
 use anyhow::{bail, Result};
@@ -141,7 +141,7 @@ fn read_run(dir: &Path) -> Result<Curve> {
             _ => bail!("{} line {}: an episode needs its env_step and return", table.path().display(), row.line),
         }
     }
-    let stack_died = matches!(crate::sweep::state(dir), Ok(crate::sweep::RunState::StackDied { .. }));
+    let stack_died = crate::sweep::stack_died_since(dir, &config).is_some();
     Ok(Curve {
         setting: format!("{} {}", config.game, config.setting()),
         game: config.game.name().into(),

@@ -530,7 +530,7 @@ pub fn state(dir: &Path) -> Result<RunState> {
 
 /// The env step since which the newest checkpoint's conv stack had been dead, when that ended the
 /// run (`stop_dead_after`).
-fn stack_died_since(dir: &Path, config: &TrainConfig) -> Option<u64> {
+pub fn stack_died_since(dir: &Path, config: &TrainConfig) -> Option<u64> {
     if config.stop_dead_after == 0 {
         return None;
     }
