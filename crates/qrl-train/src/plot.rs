@@ -175,6 +175,30 @@ fn at(curve: &[(f64, f64)], step: f64) -> Option<f64> {
     (i > 0 && !ended).then(|| curve[i - 1].1)
 }
 
+/// A run's rolling mean as a setting's band reads it: one ended by a dead conv stack holds its last
+/// mean to `until`, its total_steps, so that the band neither stops there nor drops the run.
+fn held_to(mean: &[(f64, f64)], until: Option<f64>) -> Vec<(f64, f64)> {
+    let mut held = mean.to_vec();
+    if let (Some(until), Some(&(_, last))) = (until, mean.last()) {
+        held.push((until, last));
+    }
+    held
+}
+
+/// (step, mean, sd) of the runs' means at each grid step where every run has one.
+fn band(means: &[Vec<(f64, f64)>], grid: &[f64]) -> Vec<(f64, f64, f64)> {
+    let mut band = Vec::new();
+    for &step in grid {
+        let values: Vec<f64> = means.iter().filter_map(|m| at(m, step)).collect();
+        if values.len() == means.len() {
+            let mean = values.iter().sum::<f64>() / values.len() as f64;
+            let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt();
+            band.push((step, mean, sd));
+        }
+    }
+    band
+}
+
 /// The outline of a mean ± sd band over (step, mean, sd) points: along the top, back along the bottom.
 fn band_outline(points: &[(f64, f64, f64)]) -> Vec<(f64, f64)> {
     let top = points.iter().map(|&(s, m, sd)| (s, m + sd));
@@ -274,10 +298,9 @@ pub fn run(args: PlotArgs) -> Result<()> {
             let color = palette[k % palette.len()];
             let window = args.window.unwrap_or(if runs[0].game == "breakout" { 250 } else { 10 });
             let means: Vec<Vec<(f64, f64)>> = runs.iter().map(|r| rolling(&r.episodes, window)).collect();
-            // Each run's mean as the band reads it: a run ended by a dead stack held to its end.
-            let mut held = means.clone();
+            let held: Vec<Vec<(f64, f64)>> = means.iter().zip(runs.iter()).map(|(m, run)| held_to(m, run.held_until)).collect();
             let mut labelled = false;
-            for (m, run) in held.iter_mut().zip(runs.iter()) {
+            for (m, run) in means.iter().zip(runs.iter()) {
                 if let (Some(until), Some(&(end, last))) = (run.held_until, m.last()) {
                     let style = color.mix(0.6).stroke_width(2);
                     let drawn = chart.draw_series(DashedLineSeries::new([(end, last), (until, last)], 6, 4, style))?;
@@ -286,7 +309,6 @@ pub fn run(args: PlotArgs) -> Result<()> {
                             .label(format!("{setting}: conv stack dead, held"))
                             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 8, y)], color.mix(0.6).stroke_width(2)));
                     }
-                    m.push((until, last));
                 }
             }
             if runs.len() == 1 {
@@ -303,15 +325,7 @@ pub fn run(args: PlotArgs) -> Result<()> {
                 chart.draw_series(LineSeries::new(m.iter().copied(), color.mix(0.35).stroke_width(1)))?;
             }
             let grid: Vec<f64> = (0..=300).map(|i| max_step * i as f64 / 300.0).collect();
-            let mut band = Vec::new();
-            for &step in &grid {
-                let values: Vec<f64> = held.iter().filter_map(|m| at(m, step)).collect();
-                if values.len() == runs.len() {
-                    let mean = values.iter().sum::<f64>() / values.len() as f64;
-                    let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt();
-                    band.push((step, mean, sd));
-                }
-            }
+            let band = band(&held, &grid);
             chart.draw_series(std::iter::once(Polygon::new(band_outline(&band), color.mix(0.2).filled())))?;
             chart
                 .draw_series(LineSeries::new(band.iter().map(|&(s, m, _)| (s, m)), color.stroke_width(2)))?
@@ -401,6 +415,19 @@ mod tests {
         assert_eq!(at(&curve, 250.0), Some(-20.0));
         assert_eq!(at(&curve, 300.0), Some(-19.0));
         assert_eq!(at(&curve, 301.0), None, "past the run's last episode");
+    }
+
+    #[test]
+    fn a_band_holds_a_dead_stacks_run_to_its_end_by_hand() {
+        let died = [(100.0, 1.0), (200.0, 3.0)];
+        let lived = vec![(100.0, -1.0), (200.0, 1.0), (300.0, 3.0), (400.0, 5.0)];
+        let grid = [100.0, 200.0, 300.0, 400.0];
+        assert_eq!(held_to(&died, None), died, "a run that ran to its end is its mean");
+        let held = held_to(&died, Some(400.0));
+        assert_eq!(held, [(100.0, 1.0), (200.0, 3.0), (400.0, 3.0)]);
+        // At 300 and 400 the held run's 3 beside the live one's 3 and 5: means 3 and 4, sd 0 and 1.
+        assert_eq!(band(&[held, lived.clone()], &grid), [(100.0, 0.0, 1.0), (200.0, 2.0, 1.0), (300.0, 3.0, 0.0), (400.0, 4.0, 1.0)]);
+        assert_eq!(band(&[died.to_vec(), lived], &grid).len(), 2, "unheld, the band stops where the dead run's mean does");
     }
 
     #[test]

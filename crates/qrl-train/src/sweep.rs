@@ -218,10 +218,9 @@ fn run_task(dir: &Path, index: usize) -> Result<()> {
     let runs = read_manifest(dir)?;
     let run =
         runs.get(index).with_context(|| format!("the sweep in {} has {} runs; there is no run {index}", dir.display(), runs.len()))?;
-    let exe = std::env::current_exe().context("finding the train binary")?;
     let folder = dir.join(&run.name);
     let log = open_log(&folder)?;
-    let mut command = task(&exe, &folder, run);
+    let mut command = task(&folder, run)?;
     command.stdout(log.try_clone()?).stderr(log).stdin(Stdio::null());
     #[cfg(unix)]
     {
@@ -371,16 +370,35 @@ pub fn read_manifest(dir: &Path) -> Result<Vec<SweepRun>> {
     serde_json::from_str(&text).with_context(|| format!("{}", path.display()))
 }
 
+/// A command that runs this very binary. On Linux its program is `/proc/self/exe`, which runs it
+/// even after a build has replaced its file: a sweep that outlives a rebuild starts each of its runs
+/// with the code it started with, where the file's path would name a binary that is gone. Its
+/// argv[0] stays this process's, for `ps` and the trainer's messages.
+fn this_binary() -> Result<Command> {
+    #[cfg(target_os = "linux")]
+    {
+        let own = Path::new("/proc/self/exe");
+        if own.exists() {
+            let mut command = Command::new(own);
+            if let Some(name) = std::env::args_os().next() {
+                std::os::unix::process::CommandExt::arg0(&mut command, name);
+            }
+            return Ok(command);
+        }
+    }
+    Ok(Command::new(std::env::current_exe().context("finding the train binary")?))
+}
+
 /// The trainer's command line for one run: resume it when it has started, else start it.
-fn task(exe: &Path, dir: &Path, run: &SweepRun) -> Command {
-    let mut command = Command::new(exe);
+fn task(dir: &Path, run: &SweepRun) -> Result<Command> {
+    let mut command = this_binary()?;
     if dir.join(crate::config::RUN_CONFIG_FILE).exists() {
         command.arg("--resume").arg(dir);
     } else {
         command.args(["--game", run.game.name(), "--preset", &run.preset, "--config"]).arg(dir.join(RUN_CONFIG)).arg("--out").arg(dir);
     }
     command.arg("--quiet");
-    command
+    Ok(command)
 }
 
 /// Runs every unfinished run here, `parallel` at a time, the cores split between them.
@@ -392,7 +410,6 @@ fn task(exe: &Path, dir: &Path, run: &SweepRun) -> Command {
 /// by a signal sent to it alone also starts no further run.
 fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<ExitCode> {
     crate::interrupt::install();
-    let exe = std::env::current_exe().context("finding the train binary")?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let threads = (cores / parallel).max(1);
     let todo: Vec<&SweepRun> = runs.iter().filter(|run| state(&out.join(&run.name)).map_or(true, |s| !s.is_done())).collect();
@@ -416,7 +433,7 @@ fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<ExitCode>
             let Some(run) = queue.next() else { break };
             let dir = out.join(&run.name);
             let log = open_log(&dir)?;
-            let mut command = task(&exe, &dir, run);
+            let mut command = task(&dir, run)?;
             command.env("QRL_THREADS", threads.to_string()).stdout(log.try_clone()?).stderr(log).stdin(Stdio::null());
             #[cfg(unix)]
             std::os::unix::process::CommandExt::process_group(&mut command, 0);

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{train, SMALL_RUN};
+use common::{kill_conv_stack, train, SMALL_RUN};
 use qrl_train::sweep::{plan, read_manifest, state, RunState};
 use std::fs;
 
@@ -338,11 +338,11 @@ fn a_run_being_trained_shows_its_last_logged_step_and_speed() {
 }
 
 /// A local sweep of two long runs, one at a time, its first run trained past step 750 (past the
-/// periodic checkpoint at 600): the sweep and the first run's folder.
+/// periodic checkpoint at 600), `keys` added to its config: the sweep and the two runs' folders.
 #[cfg(unix)]
-fn a_sweep_training_its_first_run(dir: &std::path::Path) -> (std::process::Child, std::path::PathBuf, std::path::PathBuf) {
+fn a_sweep_training_its_first_run(dir: &std::path::Path, keys: &str) -> (std::process::Child, std::path::PathBuf, std::path::PathBuf) {
     let file = dir.join("long.toml");
-    let config = small_run().replace("total_steps = 1500", "total_steps = 1000000");
+    let config = small_run().replace("total_steps = 1500", "total_steps = 1000000") + keys;
     fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [5, 6]\n[config]\n{config}")).unwrap();
     let out = dir.join("out");
     let mut sweep = std::process::Command::new(env!("CARGO_BIN_EXE_train"))
@@ -402,7 +402,7 @@ fn stopped_at(run: &std::path::Path) -> u64 {
 #[test]
 fn ctrl_c_stops_a_local_sweep_at_its_runs_checkpoints_and_starts_no_other() {
     let dir = tempfile::tempdir().unwrap();
-    let (sweep, first, second) = a_sweep_training_its_first_run(dir.path());
+    let (sweep, first, second) = a_sweep_training_its_first_run(dir.path(), "");
     // SAFETY: kill() on the pid of a child this test has not yet waited for.
     unsafe { libc::kill(sweep.id() as libc::pid_t, libc::SIGINT) };
     let (code, stderr) = ended(sweep, &second);
@@ -432,7 +432,7 @@ fn children_of(pid: u32) -> Vec<u32> {
 #[test]
 fn a_run_stopped_on_its_own_starts_no_other_run_of_the_sweep() {
     let dir = tempfile::tempdir().unwrap();
-    let (sweep, first, second) = a_sweep_training_its_first_run(dir.path());
+    let (sweep, first, second) = a_sweep_training_its_first_run(dir.path(), "");
     let trainers = children_of(sweep.id());
     assert_eq!(trainers.len(), 1, "one run at a time: {trainers:?}");
     // SAFETY: kill() on the sweep's running child, which the sweep has not waited for.
@@ -441,4 +441,73 @@ fn a_run_stopped_on_its_own_starts_no_other_run_of_the_sweep() {
     assert_eq!(code, Some(143), "{stderr}");
     assert_eq!(state(&first).unwrap(), RunState::Stopped { step: stopped_at(&first) });
     assert_eq!(state(&second).unwrap(), RunState::Pending, "{stderr}");
+}
+
+/// A run that `stop_dead_after` ended is done for the sweep: the sweep goes on to its next run, and
+/// `sweep status` says why the run ended before its total_steps.
+#[cfg(unix)]
+#[test]
+fn a_run_its_dead_conv_stack_ended_is_done_and_the_sweep_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let (sweep, first, second) = a_sweep_training_its_first_run(dir.path(), "stop_dead_after = 300\n");
+    // SAFETY: kill() on the pid of a child this test has not yet waited for.
+    unsafe { libc::kill(sweep.id() as libc::pid_t, libc::SIGINT) };
+    let (code, stderr) = ended(sweep, &second);
+    assert_eq!(code, Some(130), "{stderr}");
+    let stopped = stopped_at(&first);
+    kill_conv_stack(&first);
+
+    let file = dir.path().join("long.toml");
+    let out = dir.path().join("out");
+    let mut again = std::process::Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--local", "1"])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Stopped once its second run logs a row, so that the trainer catches the signal.
+    let logged = || fs::read_to_string(second.join("train.csv")).map_or(0, |t| t.lines().count()) >= 2;
+    while !logged() {
+        assert!(again.try_wait().unwrap().is_none(), "the sweep ended before its second run");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    // SAFETY: as above, for the second sweep.
+    unsafe { libc::kill(again.id() as libc::pid_t, libc::SIGINT) };
+    assert_eq!(again.wait().unwrap().code(), Some(130));
+
+    let RunState::StackDied { step, since } = state(&first).unwrap() else { panic!("{:?}", state(&first)) };
+    // Its first update after the stop is dead; it learns every 4 steps.
+    assert!(since > stopped && since <= stopped + 4 && step == since + 300, "stopped at {stopped}: dead from {since}, ended at {step}");
+    let status = String::from_utf8_lossy(&train(&["sweep", "status", out.to_str().unwrap()]).stdout).into_owned();
+    let line = format!("done at step {step} of 1000000: its conv stack was dead from step {since} (stop_dead_after)");
+    assert!(status.lines().any(|l| l.starts_with("pong-q-baseline-seed5") && l.ends_with(&line)), "{status}");
+}
+
+/// A local sweep outlives a rebuild of its binary: the runs it starts after the file was replaced
+/// run the binary it started with.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_local_sweep_starts_its_runs_after_its_binary_was_rebuilt() {
+    let dir = tempfile::tempdir().unwrap();
+    let binary = dir.path().join("train");
+    fs::copy(env!("CARGO_BIN_EXE_train"), &binary).unwrap();
+    let file = dir.path().join("two.toml");
+    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2]\n[config]\n{}", small_run())).unwrap();
+    let out = dir.path().join("out");
+    let sweep = std::process::Command::new(&binary)
+        .args(["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--local", "1"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let first = out.join("pong-q-baseline-seed1");
+    while !first.join(qrl_train::config::RUN_CONFIG_FILE).exists() {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    // As cargo does: the new build is a new file under the old name.
+    fs::remove_file(&binary).unwrap();
+    fs::write(&binary, "#!/bin/sh\nexit 3\n").unwrap();
+    let output = sweep.wait_with_output().unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    for seed in [1, 2] {
+        assert_eq!(state(&out.join(format!("pong-q-baseline-seed{seed}"))).unwrap(), RunState::Done, "seed {seed}");
+    }
 }

@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{train, SMALL_RUN};
+use common::{kill_conv_stack, train, SMALL_RUN};
 use std::path::Path;
 use std::process::{Command, Output};
 use std::sync::LazyLock;
@@ -604,16 +604,6 @@ fn an_unwritable_run_folder_is_an_error_naming_it() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("creating the run folder /proc/qrl-run"), "{stderr}");
-}
-
-/// Kills every conv3 feature in the run's latest checkpoint: its inputs are at most a few units,
-/// so no batch lifts one above zero.
-fn kill_conv_stack(run: &Path) {
-    let model_path = run.join("checkpoints/latest/model.safetensors");
-    let (mut net, info) = qrl_core::checkpoint::load(&std::fs::read(&model_path).unwrap()).unwrap();
-    let bias = net.params_mut().into_iter().find(|p| p.name == "conv3.bias").expect("the model has conv3.bias");
-    bias.value.iter_mut().for_each(|b| *b = -1000.0);
-    std::fs::write(&model_path, qrl_core::checkpoint::save(&net, &info)).unwrap();
 }
 
 /// With `stop_dead_after`, a run whose conv stack has been dead that long ends there with a

@@ -29,3 +29,14 @@ pub const SMALL_RUN: &[&str] = &[
     "--epsilon-decay",
     "1000",
 ];
+
+/// Kills every conv3 feature in the run's latest checkpoint: its inputs are at most a few units,
+/// so no batch lifts one above zero.
+#[allow(dead_code)] // not every test crate kills a stack
+pub fn kill_conv_stack(run: &std::path::Path) {
+    let model_path = run.join("checkpoints/latest/model.safetensors");
+    let (mut net, info) = qrl_core::checkpoint::load(&std::fs::read(&model_path).unwrap()).unwrap();
+    let bias = net.params_mut().into_iter().find(|p| p.name == "conv3.bias").expect("the model has conv3.bias");
+    bias.value.iter_mut().for_each(|b| *b = -1000.0);
+    std::fs::write(&model_path, qrl_core::checkpoint::save(&net, &info)).unwrap();
+}
