@@ -143,6 +143,64 @@ fn mean_std(values: &[f64]) -> (f64, f64) {
     (mean, (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt())
 }
 
+/// One line of the table: a game and preset over its seeds.
+struct Line {
+    game: String,
+    preset: String,
+    seeds: usize,
+    /// (mean, std) over the seeds
+    final_mean: (f64, f64),
+    best_mean: (f64, f64),
+    /// The step each seed that learned first reached the threshold at, earliest first.
+    learned_at: Vec<u64>,
+    /// The fewest steps of any seed.
+    steps: u64,
+    /// With `--eval`: (mean, std) over the runs that have a checkpoint, and how many have one.
+    eval: Option<(f64, f64, usize)>,
+}
+
+impl Line {
+    fn learned(&self) -> String {
+        format!("{}/{}", self.learned_at.len(), self.seeds)
+    }
+
+    fn csv(&self) -> Vec<String> {
+        let one = |v: f64| format!("{v:.1}");
+        let mut row = vec![
+            self.game.clone(),
+            self.preset.clone(),
+            self.seeds.to_string(),
+            one(self.final_mean.0),
+            one(self.final_mean.1),
+            one(self.best_mean.0),
+            one(self.best_mean.1),
+            self.learned(),
+            self.learned_at.iter().map(u64::to_string).collect::<Vec<_>>().join(" "),
+            self.steps.to_string(),
+        ];
+        if let Some((mean, std, evaluated)) = self.eval {
+            row.extend([one(mean), one(std), format!("{evaluated}/{}", self.seeds)]);
+        }
+        row
+    }
+
+    fn markdown(&self) -> String {
+        let mut learned = self.learned();
+        if !self.learned_at.is_empty() {
+            learned += &format!(" at {}", self.learned_at.iter().map(u64::to_string).collect::<Vec<_>>().join(", "));
+        }
+        let (f, b) = (self.final_mean, self.best_mean);
+        let mut line = format!(
+            "| {} | {} | {} | {:.1} ± {:.1} | {:.1} ± {:.1} | {learned} | {} |",
+            self.game, self.preset, self.seeds, f.0, f.1, b.0, b.1, self.steps
+        );
+        if let Some((mean, std, evaluated)) = self.eval {
+            line += &format!(" {mean:.1} ± {std:.1} ({evaluated}/{}) |", self.seeds);
+        }
+        line
+    }
+}
+
 pub fn run(args: TableArgs) -> Result<()> {
     let folders = run_folders(&args.dir)?;
     if folders.is_empty() {
@@ -171,50 +229,33 @@ pub fn run(args: TableArgs) -> Result<()> {
         groups.entry((f.game.name().to_string(), f.preset.clone())).or_default().push(f);
     }
     bar.finish_and_clear();
-    let mut header = vec!["game", "preset", "seeds", "final_mean", "final_std", "best_mean", "best_std", "learned", "learned_at", "steps"];
-    if args.eval.is_some() {
-        header.extend(["eval_mean", "eval_std", "evaluated"]);
-    }
-    let mut rows = Vec::new();
-    for ((game, preset), runs) in &groups {
-        let (final_mean, final_std) = mean_std(&runs.iter().map(|r| r.final_mean).collect::<Vec<_>>());
-        let (best_mean, best_std) = mean_std(&runs.iter().map(|r| r.best_mean).collect::<Vec<_>>());
-        let threshold = if game == "pong" { args.learned_pong } else { args.learned_breakout };
-        let mut learned_at: Vec<u64> = runs.iter().filter_map(|r| r.reached_at(threshold)).collect();
-        learned_at.sort_unstable();
-        let steps = runs.iter().map(|r| r.steps).min().unwrap_or(0);
-        let mut row = vec![
-            game.clone(),
-            preset.clone(),
-            runs.len().to_string(),
-            format!("{final_mean:.1}"),
-            format!("{final_std:.1}"),
-            format!("{best_mean:.1}"),
-            format!("{best_std:.1}"),
-            format!("{}/{}", learned_at.len(), runs.len()),
-            learned_at.iter().map(u64::to_string).collect::<Vec<_>>().join(" "),
-            steps.to_string(),
-        ];
-        if args.eval.is_some() {
+    let lines: Vec<Line> = groups
+        .iter()
+        .map(|((game, preset), runs)| {
+            let threshold = if game == "pong" { args.learned_pong } else { args.learned_breakout };
+            let mut learned_at: Vec<u64> = runs.iter().filter_map(|r| r.reached_at(threshold)).collect();
+            learned_at.sort_unstable();
             let evaluated: Vec<f64> = runs.iter().filter_map(|r| r.eval_mean).collect();
-            let (eval_mean, eval_std) = if evaluated.is_empty() { (f64::NAN, f64::NAN) } else { mean_std(&evaluated) };
-            row.extend([format!("{eval_mean:.1}"), format!("{eval_std:.1}"), format!("{}/{}", evaluated.len(), runs.len())]);
-        }
-        rows.push(row);
-    }
+            Line {
+                game: game.clone(),
+                preset: preset.clone(),
+                seeds: runs.len(),
+                final_mean: mean_std(&runs.iter().map(|r| r.final_mean).collect::<Vec<_>>()),
+                best_mean: mean_std(&runs.iter().map(|r| r.best_mean).collect::<Vec<_>>()),
+                learned_at,
+                steps: runs.iter().map(|r| r.steps).min().unwrap_or(0),
+                eval: args.eval.map(|_| {
+                    let (mean, std) = if evaluated.is_empty() { (f64::NAN, f64::NAN) } else { mean_std(&evaluated) };
+                    (mean, std, evaluated.len())
+                }),
+            }
+        })
+        .collect();
     let eval_title = args.eval.map(|n| format!(" `train eval` of the newest checkpoint, {} (runs) |", episodes(n))).unwrap_or_default();
     println!("| game | preset | seeds | final 10-episode mean | best 10-episode mean | learned | steps (fewest) |{eval_title}");
     println!("| --- | --- | --- | --- | --- | --- | --- |{}", if args.eval.is_some() { " --- |" } else { "" });
-    for row in &rows {
-        let learned = if row[8].is_empty() { row[7].clone() } else { format!("{} at {}", row[7], row[8].replace(' ', ", ")) };
-        let mut line = format!(
-            "| {} | {} | {} | {} ± {} | {} ± {} | {learned} | {} |",
-            row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[9]
-        );
-        if args.eval.is_some() {
-            line.push_str(&format!(" {} ± {} ({}) |", row[10], row[11], row[12]));
-        }
-        println!("{line}");
+    for line in &lines {
+        println!("{}", line.markdown());
     }
     println!(
         "\nlearned: the 10-episode mean reached {} (Pong) or {} (Breakout), at the environment step of each seed's first such episode",
@@ -231,8 +272,13 @@ pub fn run(args: TableArgs) -> Result<()> {
         println!("{waiting} of {} runs have fewer than 10 episodes and are not in the table", folders.len());
     }
     if let Some(path) = &args.csv {
-        let bytes = to_csv(&header, rows.iter().map(|row| row.iter().map(String::as_str).collect()));
-        persist::write_atomic(path, &bytes)?;
+        let mut header =
+            vec!["game", "preset", "seeds", "final_mean", "final_std", "best_mean", "best_std", "learned", "learned_at", "steps"];
+        if args.eval.is_some() {
+            header.extend(["eval_mean", "eval_std", "evaluated"]);
+        }
+        let rows: Vec<Vec<String>> = lines.iter().map(Line::csv).collect();
+        persist::write_atomic(path, &to_csv(&header, rows.iter().map(|row| row.iter().map(String::as_str).collect())))?;
     }
     Ok(())
 }
