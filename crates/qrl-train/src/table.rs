@@ -119,7 +119,11 @@ fn newest_checkpoint_eval(run: &Path, episodes: usize, bar: &ProgressBar) -> Res
         }
     }
     bar.set_message(format!("{}", checkpoint.display()));
-    let line = eval::evaluate(&args, bar)?;
+    let mut line = eval::evaluate(&args, bar)?;
+    // Named within the run, so that the record still holds when the run folder is moved or kept.
+    if let Ok(within) = checkpoint.strip_prefix(run) {
+        line["checkpoint"] = Value::String(within.display().to_string());
+    }
     let mut text = kept;
     if !text.is_empty() && !text.ends_with('\n') {
         text.push('\n');

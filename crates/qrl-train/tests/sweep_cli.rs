@@ -286,6 +286,7 @@ fn the_table_evaluates_each_runs_newest_checkpoint_once_as_train_eval_does() {
     let kept = fs::read_to_string(run.join("eval.jsonl")).unwrap();
     let line: serde_json::Value = serde_json::from_str(kept.lines().next().unwrap()).unwrap();
     assert_eq!((line["checkpoint_step"].as_u64(), &line["returns"]), (Some(1800), &expected["returns"]));
+    assert_eq!(line["checkpoint"], "checkpoints/step-00001800", "named within the run, which may move");
 
     // Read back, not played again: a changed mean in the kept line is what the table shows.
     fs::write(run.join("eval.jsonl"), kept.replace(&format!("\"mean\":{}", line["mean"]), "\"mean\":123.0")).unwrap();
