@@ -43,6 +43,7 @@ pub struct RecordArgs {
 pub fn run(args: RecordArgs) -> Result<()> {
     at_least_one("--episodes", args.episodes as u64)?;
     at_least_one("--max-steps", args.max_steps as u64)?;
+    crate::persist::check_writable(&args.out)?;
     let measurement = args.measurement.measurement();
     let (mut net, info, game) = open_player(&args.checkpoint, args.epsilon, &measurement, args.seed)?;
     let mut env = AtariEnv::new(game, args.seed)?;

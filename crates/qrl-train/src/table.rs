@@ -210,6 +210,9 @@ pub fn run(args: TableArgs) -> Result<()> {
     if folders.is_empty() {
         bail!("{} holds no runs (no sweep.json, no folder with a config.toml)", args.dir.display());
     }
+    if let Some(path) = &args.csv {
+        persist::check_writable(path)?;
+    }
     let mut groups: BTreeMap<(String, String), Vec<RunFigures>> = BTreeMap::new();
     let mut waiting = 0;
     let bar = match args.eval {

@@ -268,6 +268,11 @@ fn bad_runs_exit_2_with_a_message() {
     let run_folder = tempfile::tempdir().unwrap(); // apart, or `dir` would hold a run
     std::fs::write(run_folder.path().join("config.toml"), "game = \"pong\"").unwrap();
     let run_folder = run_folder.path().to_str().unwrap();
+    let missing_folder = dir.path().join("missing/file").to_str().unwrap().to_string();
+    let sweep = tempfile::tempdir().unwrap();
+    std::fs::create_dir(sweep.path().join("run")).unwrap();
+    std::fs::write(sweep.path().join("run/config.toml"), "game = \"pong\"").unwrap();
+    let sweep_folder = sweep.path().to_str().unwrap();
     for (args, message) in [
         (vec!["--resume", not_a_run], format!("{not_a_run} is not a run folder: it has no config.toml")),
         (vec!["plot", not_a_run, "--out", plot.to_str().unwrap()], format!("{not_a_run} is not a run folder: it has no config.toml")),
@@ -297,6 +302,10 @@ fn bad_runs_exit_2_with_a_message() {
             vec!["record", "--checkpoint", checkpoint, "--max-steps", "0", "--out", recording.to_str().unwrap()],
             "--max-steps must be at least 1".into(),
         ),
+        // Before the game is played, not after it.
+        (vec!["record", "--checkpoint", checkpoint, "--out", &missing_folder], format!("cannot write {missing_folder}")),
+        (vec!["record", "--checkpoint", checkpoint, "--out", not_a_run], format!("{not_a_run} is a folder: give the file to write")),
+        (vec!["table", sweep_folder, "--eval", "1", "--csv", &missing_folder], format!("cannot write {missing_folder}")),
     ] {
         let out = train(&args);
         let stderr = String::from_utf8_lossy(&out.stderr);
