@@ -7,7 +7,7 @@ import { readFile } from "node:fs/promises";
 import { join } from "node:path";
 import { after, before, test } from "node:test";
 import { fileURLToPath } from "node:url";
-import { checkpointTensor, launchChromium, serveWeb, WEB } from "./harness.mjs";
+import { checkpointTensor, collectErrors, launchChromium, serveWeb, WEB } from "./harness.mjs";
 
 const CASES = fileURLToPath(new URL("../data/pqc/cases.json", import.meta.url));
 
@@ -18,7 +18,7 @@ before(async () => {
   server = await serveWeb();
   browser = await launchChromium();
   page = await browser.newPage({ viewport: { width: 1400, height: 1200 } });
-  page.on("pageerror", (err) => pageErrors.push(err.message));
+  collectErrors(page, pageErrors);
   await page.goto(`${server.base}circuit.html`);
   await page.waitForFunction(() => document.body.dataset.ready === "true", null, { timeout: 60_000 });
 });

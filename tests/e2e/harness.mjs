@@ -8,7 +8,7 @@ import { fileURLToPath } from "node:url";
 import { chromium } from "playwright-core";
 
 export const WEB = fileURLToPath(new URL("../../web/", import.meta.url));
-const TYPES = { ".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".wasm": "application/wasm" };
+const TYPES = { ".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".wasm": "application/wasm", ".svg": "image/svg+xml" };
 
 // Headers that make the page cross-origin isolated, which gives it a timer of microseconds where
 // it otherwise has one of 0.1 ms: the page benchmark times frames of about a millisecond.
@@ -56,9 +56,22 @@ export function launchChromium() {
   });
 }
 
-/** Opens the playground (at `hash`, if given) and waits until it has drawn its first frame. */
-export async function openPlayground(browser, base, hash = "") {
+/** Collects in `errors` what goes wrong on `page`: an uncaught exception, or an error in its console,
+ * where Chromium reports a file the page asked for and did not get, or a blocked resource. The page
+ * itself never logs an error. */
+export function collectErrors(page, errors, label = "") {
+  const named = (text) => (label ? `${label}: ${text}` : text);
+  page.on("pageerror", (e) => errors.push(named(e.message)));
+  page.on("console", (m) => {
+    if (m.type() === "error") errors.push(named(`${m.text()} (${m.location().url})`));
+  });
+}
+
+/** Opens the playground (at `hash`, if given), its errors collected in `errors` when given, and waits
+ * until it has drawn its first frame. */
+export async function openPlayground(browser, base, hash = "", { errors, label } = {}) {
   const page = await browser.newPage({ viewport: { width: 1400, height: 1800 } });
+  if (errors) collectErrors(page, errors, label);
   await page.goto(base + hash);
   await page.waitForFunction(() => document.body.dataset.ready === "true", null, { timeout: 60_000 });
   return page;

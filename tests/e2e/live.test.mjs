@@ -35,8 +35,7 @@ function nativeEval(game, episodes) {
 
 // Plays one live game of `game` to its end at full speed; returns {score, steps}.
 async function playLive(game, { takeOver } = {}) {
-  const page = await openPlayground(browser, server.base, `#game=${game}`);
-  page.on("pageerror", (e) => pageErrors.push(`${game}: ${e.message}`));
+  const page = await openPlayground(browser, server.base, `#game=${game}`, { errors: pageErrors, label: game });
   await page.click("#live");
   await page.waitForFunction(() => document.body.dataset.mode === "live");
   await page.selectOption("#live-speed", "max");
@@ -72,7 +71,7 @@ test("the live Pong agent wins, within the spread of ten native episodes", { tim
 });
 
 test("taking over hands the paddle to the keys, and the readout compares the player with the agent", async () => {
-  const page = await openPlayground(browser, server.base, "#game=breakout");
+  const page = await openPlayground(browser, server.base, "#game=breakout", { errors: pageErrors, label: "takeover" });
   await page.click("#live");
   await page.waitForFunction(() => Number(document.body.dataset.liveSteps) > 5);
   await page.keyboard.press("t");
@@ -94,8 +93,7 @@ test("taking over hands the paddle to the keys, and the readout compares the pla
 });
 
 test("a ROM is taken by file and kept in the browser; a file that is no ROM ALE knows is refused and the page keeps working", async () => {
-  const page = await openPlayground(browser, server.base);
-  page.on("pageerror", (e) => pageErrors.push(`roms: ${e.message}`));
+  const page = await openPlayground(browser, server.base, "", { errors: pageErrors, label: "roms" });
   const pong = readFileSync(fileURLToPath(new URL("../../web/roms/pong.bin", import.meta.url)));
   const wrong = Buffer.from(pong);
   wrong[7] ^= 0xff;
@@ -125,6 +123,6 @@ test("a ROM is taken by file and kept in the browser; a file that is no ROM ALE 
   await page.close();
 });
 
-test("the live pages raised no uncaught errors", () => {
+test("the live pages raised no uncaught error and logged none", () => {
   assert.deepEqual(pageErrors, []);
 });

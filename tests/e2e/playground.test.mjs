@@ -9,7 +9,7 @@ import { join } from "node:path";
 import { after, before, test } from "node:test";
 import { fileURLToPath } from "node:url";
 import { gunzipSync, gzipSync } from "node:zlib";
-import { checkpointTensor, launchChromium, serveWeb, WEB } from "./harness.mjs";
+import { checkpointTensor, collectErrors, launchChromium, serveWeb, WEB } from "./harness.mjs";
 
 const OUT = fileURLToPath(new URL("../../target/e2e/", import.meta.url));
 
@@ -57,7 +57,7 @@ before(async () => {
   base = server.base;
   browser = await launchChromium();
   page = await browser.newPage({ viewport: { width: 1400, height: 1800 } });
-  page.on("pageerror", (err) => pageErrors.push(err.message));
+  collectErrors(page, pageErrors);
   await page.goto(base);
   await page.waitForFunction(() => document.body.dataset.ready === "true", null, { timeout: 60_000 });
 });
@@ -362,7 +362,7 @@ test("at 1440x900 and 1920x1080 the screen, the Q-values, the qubits and the cir
     { width: 1920, height: 1080 },
   ]) {
     const view = await browser.newPage({ viewport });
-    view.on("pageerror", (err) => pageErrors.push(err.message));
+    collectErrors(view, pageErrors, `${viewport.width}x${viewport.height}`);
     await view.goto(`${base}#step=300`);
     await view.waitForFunction(() => document.body.dataset.ready === "true", null, { timeout: 60_000 });
     const assertOneScreen = async (mode) => {
@@ -385,7 +385,7 @@ test("at 1440x900 and 1920x1080 the screen, the Q-values, the qubits and the cir
   }
 });
 
-test("the page raised no uncaught errors (a screenshot of it is left in target/e2e)", async () => {
+test("the page raised no uncaught error and logged none (a screenshot of it is left in target/e2e)", async () => {
   await mkdir(OUT, { recursive: true });
   await page.screenshot({ path: join(OUT, "playground.png"), fullPage: true });
   assert.deepEqual(pageErrors, []);
