@@ -591,9 +591,66 @@ fn slurm_states(dir: &Path) -> std::collections::HashMap<usize, SlurmState> {
     states
 }
 
+/// The runs of a sweep counted by state, and the environment steps they have left.
+#[derive(Default)]
+struct Tally {
+    done: usize,
+    training: usize,
+    waiting: usize,
+    failed: usize,
+    steps_left: u64,
+    /// The runs training now, together.
+    steps_per_s: f64,
+}
+
+impl Tally {
+    fn add(&mut self, state: &RunState, total_steps: u64) {
+        match state {
+            RunState::Done | RunState::StackDied { .. } => self.done += 1,
+            RunState::Training { step, steps_per_s } => {
+                self.training += 1;
+                self.steps_left += total_steps.saturating_sub(*step);
+                self.steps_per_s += steps_per_s.unwrap_or(0.0);
+            }
+            RunState::Stopped { step } => {
+                self.waiting += 1;
+                self.steps_left += total_steps.saturating_sub(*step);
+            }
+            RunState::Pending => {
+                self.waiting += 1;
+                self.steps_left += total_steps;
+            }
+            // Left out of the steps: a failed run trains no further until it is mended.
+            RunState::Failed(_) => self.failed += 1,
+        }
+    }
+
+    /// `2 training, 3 to go, 0 done, 0 failed: 17.4M environment steps left, about 41 h at the 117
+    /// steps/s of the runs training now`: the estimate holds while as many runs train side by side.
+    fn summary(&self) -> String {
+        let mut line = format!(
+            "{} training, {} to go, {} done, {} failed: {} environment steps left",
+            self.training,
+            self.waiting,
+            self.done,
+            self.failed,
+            if self.steps_left >= 1_000_000 { format!("{:.1}M", self.steps_left as f64 / 1e6) } else { self.steps_left.to_string() }
+        );
+        if self.steps_left > 0 && self.steps_per_s > 0.0 {
+            let hours = self.steps_left as f64 / self.steps_per_s / 3600.0;
+            let time = if hours < 1.0 { format!("{:.0} min", hours * 60.0) } else { format!("{hours:.1} h") };
+            line += &format!(", about {time} at the {:.0} steps/s of the runs training now", self.steps_per_s);
+        }
+        line
+    }
+}
+
 fn status(dir: &Path) -> Result<()> {
     let slurm = slurm_states(dir);
+    let mut tally = Tally::default();
     for (index, run) in read_manifest(dir)?.into_iter().enumerate() {
+        let folder = state(&dir.join(&run.name))?;
+        tally.add(&folder, run.total_steps);
         let task = slurm.get(&index);
         if let Some(SlurmState { state, queued: true }) = task {
             if state != "RUNNING" {
@@ -601,7 +658,6 @@ fn status(dir: &Path) -> Result<()> {
                 continue;
             }
         }
-        let folder = state(&dir.join(&run.name))?;
         let mut line = match &folder {
             RunState::Pending => "pending".to_string(),
             RunState::Training { step, steps_per_s } => {
@@ -623,5 +679,38 @@ fn status(dir: &Path) -> Result<()> {
         }
         println!("{:<40} {line}", run.name);
     }
+    println!("{}", tally.summary());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_tally_counts_the_steps_left_and_times_them_at_the_speed_of_the_runs_training_now() {
+        let mut tally = Tally::default();
+        for (state, total) in [
+            (RunState::Training { step: 1_000_000, steps_per_s: Some(50.0) }, 4_000_000),
+            (RunState::Training { step: 1_000_000, steps_per_s: Some(70.0) }, 4_000_000),
+            (RunState::Pending, 4_000_000),
+            (RunState::Stopped { step: 2_000_000 }, 4_000_000),
+            (RunState::Done, 4_000_000),
+            (RunState::StackDied { step: 300_000, since: 100_000 }, 4_000_000),
+            (RunState::Failed("a damaged state".into()), 4_000_000),
+        ] {
+            tally.add(&state, total);
+        }
+        // 3M + 3M + 4M + 2M steps at 120 steps/s: 27.8 hours.
+        assert_eq!(
+            tally.summary(),
+            "2 training, 2 to go, 2 done, 1 failed: 12.0M environment steps left, about 27.8 h at the 120 steps/s of the runs training now"
+        );
+        let mut nearly = Tally::default();
+        nearly.add(&RunState::Training { step: 3_880_000, steps_per_s: Some(100.0) }, 4_000_000);
+        assert!(nearly.summary().ends_with("120000 environment steps left, about 20 min at the 100 steps/s of the runs training now"));
+        let mut stopped = Tally::default();
+        stopped.add(&RunState::Stopped { step: 0 }, 1_500);
+        assert_eq!(stopped.summary(), "0 training, 1 to go, 0 done, 0 failed: 1500 environment steps left", "no speed, no time");
+    }
 }

@@ -98,6 +98,7 @@ fn local_runs_every_run_and_a_second_call_leaves_finished_runs_alone() {
     let status = train(&["sweep", "status", out_arg]);
     let text = String::from_utf8_lossy(&status.stdout);
     assert_eq!(text.lines().filter(|l| l.ends_with(" done")).count(), 2, "{text}");
+    assert_eq!(text.lines().last(), Some("0 training, 0 to go, 2 done, 0 failed: 0 environment steps left"), "{text}");
 
     let episodes = fs::read(out.join("pong-q-baseline-seed4/episodes.csv")).unwrap();
     let again = train(&["sweep", file, "--out", out_arg, "--local", "2"]);
