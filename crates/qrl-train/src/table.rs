@@ -159,8 +159,18 @@ struct Line {
     learned_at: Vec<u64>,
     /// The fewest steps of any seed.
     steps: u64,
-    /// With `--eval`: (mean, std) over the runs that have a checkpoint, and how many have one.
-    eval: Option<(f64, f64, usize)>,
+    /// With `--eval`: the newest checkpoints' `train eval` means.
+    eval: Option<Evaluated>,
+}
+
+/// `train eval` of each seed's newest checkpoint.
+struct Evaluated {
+    /// (mean, std) over the runs that have a checkpoint
+    mean: (f64, f64),
+    /// How many runs have one.
+    runs: usize,
+    /// How many of them reached the threshold of `learned` by this mean.
+    learned: usize,
 }
 
 impl Line {
@@ -182,8 +192,8 @@ impl Line {
             self.learned_at.iter().map(u64::to_string).collect::<Vec<_>>().join(" "),
             self.steps.to_string(),
         ];
-        if let Some((mean, std, evaluated)) = self.eval {
-            row.extend([one(mean), one(std), format!("{evaluated}/{}", self.seeds)]);
+        if let Some(e) = &self.eval {
+            row.extend([one(e.mean.0), one(e.mean.1), format!("{}/{}", e.runs, self.seeds), e.learned.to_string()]);
         }
         row
     }
@@ -198,8 +208,8 @@ impl Line {
             "| {} | {} | {} | {:.1} ± {:.1} | {:.1} ± {:.1} | {learned} | {} |",
             self.game, self.preset, self.seeds, f.0, f.1, b.0, b.1, self.steps
         );
-        if let Some((mean, std, evaluated)) = self.eval {
-            line += &format!(" {mean:.1} ± {std:.1} ({evaluated}/{}) |", self.seeds);
+        if let Some(e) = &self.eval {
+            line += &format!(" {:.1} ± {:.1} ({}/{}, {} learned) |", e.mean.0, e.mean.1, e.runs, self.seeds, e.learned);
         }
         line
     }
@@ -251,9 +261,10 @@ pub fn run(args: TableArgs) -> Result<()> {
                 best_mean: mean_std(&runs.iter().map(|r| r.best_mean).collect::<Vec<_>>()),
                 learned_at,
                 steps: runs.iter().map(|r| r.steps).min().unwrap_or(0),
-                eval: args.eval.map(|_| {
-                    let (mean, std) = if evaluated.is_empty() { (f64::NAN, f64::NAN) } else { mean_std(&evaluated) };
-                    (mean, std, evaluated.len())
+                eval: args.eval.map(|_| Evaluated {
+                    mean: if evaluated.is_empty() { (f64::NAN, f64::NAN) } else { mean_std(&evaluated) },
+                    runs: evaluated.len(),
+                    learned: evaluated.iter().filter(|&&mean| mean >= threshold).count(),
                 }),
             }
         })
@@ -270,7 +281,7 @@ pub fn run(args: TableArgs) -> Result<()> {
     );
     if let Some(n) = args.eval {
         println!(
-            "evaluated: `train eval` of each run's newest checkpoint, {} at epsilon {}, seed 0, its circuit read as the run trained it (kept in each run's {EVALUATIONS})",
+            "evaluated: `train eval` of each run's newest checkpoint, {} at epsilon {}, seed 0, its circuit read as the run trained it (kept in each run's {EVALUATIONS}); learned: its mean return reached the same threshold",
             episodes(n),
             eval::POLICY_EPSILON
         );
@@ -282,7 +293,7 @@ pub fn run(args: TableArgs) -> Result<()> {
         let mut header =
             vec!["game", "preset", "seeds", "final_mean", "final_std", "best_mean", "best_std", "learned", "learned_at", "steps"];
         if args.eval.is_some() {
-            header.extend(["eval_mean", "eval_std", "evaluated"]);
+            header.extend(["eval_mean", "eval_std", "evaluated", "eval_learned"]);
         }
         let rows: Vec<Vec<String>> = lines.iter().map(Line::csv).collect();
         persist::write_atomic(path, &to_csv(&header, rows.iter().map(|row| row.iter().map(String::as_str).collect())))?;

@@ -283,7 +283,8 @@ fn the_table_evaluates_each_runs_newest_checkpoint_once_as_train_eval_does() {
     };
     let text = table();
     let mean = expected["mean"].as_f64().unwrap();
-    assert!(text.contains(&format!(" {mean:.1} ± 0.0 (1/1) |")), "train eval's mean {mean} in\n{text}");
+    assert!(mean < 40.0, "a run of 1800 steps does not play Breakout to 40: {mean}");
+    assert!(text.contains(&format!(" {mean:.1} ± 0.0 (1/1, 0 learned) |")), "train eval's mean {mean} in\n{text}");
     let kept = fs::read_to_string(run.join("eval.jsonl")).unwrap();
     let line: serde_json::Value = serde_json::from_str(kept.lines().next().unwrap()).unwrap();
     assert_eq!((line["checkpoint_step"].as_u64(), &line["returns"]), (Some(1800), &expected["returns"]));
@@ -291,7 +292,13 @@ fn the_table_evaluates_each_runs_newest_checkpoint_once_as_train_eval_does() {
 
     // Read back, not played again: a changed mean in the kept line is what the table shows.
     fs::write(run.join("eval.jsonl"), kept.replace(&format!("\"mean\":{}", line["mean"]), "\"mean\":123.0")).unwrap();
-    assert!(table().contains(" 123.0 ± 0.0 (1/1) |"), "the kept evaluation is used");
+    assert!(table().contains(" 123.0 ± 0.0 (1/1, 1 learned) |"), "the kept evaluation is used, and reaches 40");
+    let csv = dir.path().join("table.csv");
+    let out = train(&["table", dir.path().to_str().unwrap(), "--eval", "2", "--csv", csv.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let csv = fs::read_to_string(csv).unwrap();
+    let (header, row) = (csv.lines().next().unwrap(), csv.lines().nth(1).unwrap());
+    assert!(header.ends_with(",eval_mean,eval_std,evaluated,eval_learned") && row.ends_with(",123.0,0.0,1/1,1"), "{csv}");
     assert_eq!(fs::read_to_string(run.join("eval.jsonl")).unwrap().lines().count(), 1);
 }
 
