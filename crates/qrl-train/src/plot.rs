@@ -12,7 +12,7 @@
 use crate::csv_file::CsvFile;
 use anyhow::{bail, Result};
 use clap::Args;
-use plotters::coord::Shift;
+use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -332,12 +332,7 @@ pub fn run(args: PlotArgs) -> Result<()> {
                 .label(format!("{setting}: mean of {} runs ± sd (window {window})", runs.len()))
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.9))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::LowerRight)
-            .draw()?;
+        draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
         Ok(())
     })?;
     let drawn: Vec<String> = settings
@@ -353,6 +348,15 @@ pub fn run(args: PlotArgs) -> Result<()> {
             println!("{}: its conv stack died; held at its last mean from step {end} to {until}, dashed", folder.display());
         }
     }
+    Ok(())
+}
+
+/// The figures' legend: the series' labels in a white box at `position`.
+pub fn draw_legend<'a, 'b: 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'b>, CT>,
+    position: SeriesLabelPosition,
+) -> Result<()> {
+    chart.configure_series_labels().background_style(WHITE.mix(0.9)).border_style(BLACK).position(position).draw()?;
     Ok(())
 }
 

@@ -177,12 +177,7 @@ pub fn run(runs: &[PathBuf], references: &[PathBuf], out: &Path, title: Option<&
                 let fill = if panel.published { WHITE.filled() } else { COLOURS[i % COLOURS.len()].filled() };
                 draw_box(&mut chart, b, i as f64, 0.4, fill)?;
             }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.9))
-                .border_style(BLACK)
-                .position(SeriesLabelPosition::UpperRight)
-                .draw()?;
+            crate::plot::draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         }
         Ok(())
     })?;

@@ -151,12 +151,7 @@ pub fn run(csvs: &[PathBuf], out: &Path, title: Option<&str>) -> Result<()> {
             if !hardware_shots.is_empty() {
                 draw_points(&mut chart, &hardware_shots, 1.1, COLOURS[3], "hardware noise, N shots")?;
             }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.9))
-                .border_style(BLACK)
-                .position(SeriesLabelPosition::UpperLeft)
-                .draw()?;
+            crate::plot::draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
 
             let strength_range = (5e-5, 0.2);
             let mut chart = ChartBuilder::on(&pair[1])
@@ -184,12 +179,7 @@ pub fn run(csvs: &[PathBuf], out: &Path, title: Option<&str>) -> Result<()> {
                     draw_points(&mut chart, &points, 1.0 + 0.06 * (k as f64 - 1.5), COLOURS[k], legend)?;
                 }
             }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.9))
-                .border_style(BLACK)
-                .position(SeriesLabelPosition::LowerLeft)
-                .draw()?;
+            crate::plot::draw_legend(&mut chart, SeriesLabelPosition::LowerLeft)?;
         }
         Ok(())
     })?;
