@@ -70,9 +70,6 @@ pub fn run_folders(dir: &Path) -> Result<Vec<PathBuf>> {
 
 /// A run's figures, or None when it has not logged 10 episodes yet.
 fn figures(dir: &Path) -> Result<Option<RunFigures>> {
-    if !dir.join(crate::config::RUN_CONFIG_FILE).exists() {
-        return Ok(None);
-    }
     let config = TrainConfig::read_run(dir)?;
     let episodes = CsvFile::read(&dir.join("episodes.csv"))?;
     let (mean, step) = (episodes.column("mean_10")?, episodes.column("env_step")?);
@@ -224,7 +221,7 @@ pub fn run(args: TableArgs) -> Result<()> {
         persist::check_writable(path)?;
     }
     let mut groups: BTreeMap<(String, String), Vec<RunFigures>> = BTreeMap::new();
-    let mut waiting = 0;
+    let (mut not_started, mut waiting) = (0, 0);
     let bar = match args.eval {
         Some(episodes) => {
             eval::at_least_one("--eval", episodes as u64)?;
@@ -235,6 +232,10 @@ pub fn run(args: TableArgs) -> Result<()> {
         None => ProgressBar::hidden(),
     };
     for folder in &folders {
+        if !folder.join(crate::config::RUN_CONFIG_FILE).exists() {
+            not_started += 1;
+            continue;
+        }
         let figures = figures(folder).with_context(|| format!("run {}", folder.display()))?;
         let Some(mut f) = figures else {
             waiting += 1;
@@ -285,6 +286,9 @@ pub fn run(args: TableArgs) -> Result<()> {
             episodes(n),
             eval::POLICY_EPSILON
         );
+    }
+    if not_started > 0 {
+        println!("{not_started} of {} runs have not started", folders.len());
     }
     if waiting > 0 {
         println!("{waiting} of {} runs have fewer than 10 episodes and are not in the table", folders.len());

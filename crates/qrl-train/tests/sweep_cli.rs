@@ -86,6 +86,8 @@ fn local_runs_every_run_and_a_second_call_leaves_finished_runs_alone() {
     let runs = read_manifest(&out).unwrap();
     assert_eq!(runs.iter().map(|r| r.name.as_str()).collect::<Vec<_>>(), ["pong-q-baseline-seed4", "pong-c-baseline-seed4"]);
     assert!(runs.iter().all(|r| state(&out.join(&r.name)).unwrap() == RunState::Pending));
+    let table = String::from_utf8_lossy(&train(&["table", out_arg]).stdout).into_owned();
+    assert!(table.contains("2 of 2 runs have not started") && !table.contains("fewer than 10 episodes"), "{table}");
 
     let ran = train(&["sweep", file, "--out", out_arg, "--local", "2"]);
     assert!(ran.status.success(), "{}", String::from_utf8_lossy(&ran.stderr));
