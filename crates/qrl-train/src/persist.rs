@@ -42,6 +42,11 @@ fn parent(path: &Path) -> &Path {
     path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."))
 }
 
+/// The name `write_atomic` writes `path` under before it renames it.
+fn temporary(path: &Path) -> PathBuf {
+    path.with_extension(format!("tmp-{}", std::process::id()))
+}
+
 /// Fails at once when `write_atomic` could not write `path`, so that a command which plays games
 /// before it writes finds out before the games, not after: the file it would write first is made
 /// and removed again.
@@ -49,14 +54,14 @@ pub fn check_writable(path: &Path) -> Result<()> {
     if path.is_dir() {
         bail!("{} is a folder: give the file to write", path.display());
     }
-    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
+    let tmp = temporary(path);
     File::create(&tmp).with_context(|| format!("cannot write {}", path.display()))?;
     fs::remove_file(&tmp).with_context(|| format!("removing {}", tmp.display()))
 }
 
 /// Replaces `path` with `bytes` atomically.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
+    let tmp = temporary(path);
     let result = (|| -> Result<()> {
         let mut file = File::create(&tmp).with_context(|| format!("writing {}", path.display()))?;
         file.write_all(bytes).with_context(|| format!("writing {}", path.display()))?;
