@@ -263,14 +263,20 @@ pub fn played_as(line: &Value, args: &EvalArgs) -> bool {
     played == asked
 }
 
+/// The mean and the population standard deviation of `values`, as every summary of returns here
+/// gives them (`train eval`, `train table`, the bands of `train plot`).
+pub fn mean_std(values: &[f64]) -> (f64, f64) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    (mean, (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt())
+}
+
 /// The evaluation as `train eval --json` prints it.
 fn summary(args: &EvalArgs, path: &Path, info: &checkpoint::CheckpointInfo, game: Game, episodes: &Episodes) -> Value {
     let returns: Vec<f64> = episodes.iter().map(|e| e.0).collect();
     let lengths: Vec<u64> = episodes.iter().map(|e| e.1).collect();
     let cuts = episodes.iter().filter(|e| e.2).count();
-    let n = returns.len() as f64;
-    let mean = returns.iter().sum::<f64>() / n;
-    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let (mean, std) = mean_std(&returns);
     let min = returns.iter().copied().fold(f64::INFINITY, f64::min);
     let max = returns.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     json!({
@@ -302,4 +308,16 @@ fn report(args: &EvalArgs, line: &Value) {
         number("min"),
         number("max"),
     );
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn mean_std_is_the_mean_and_population_standard_deviation() {
+        // By hand: the mean of 1, 2, 3, 4 is 2.5; the squared deviations 2.25, 0.25, 0.25, 2.25 average 1.25.
+        let (mean, sd) = super::mean_std(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(mean, 2.5);
+        assert!((sd - 1.25f64.sqrt()).abs() < 1e-15, "{sd}");
+        assert_eq!(super::mean_std(&[-21.0]), (-21.0, 0.0));
+    }
 }

@@ -191,8 +191,7 @@ fn band(means: &[Vec<(f64, f64)>], grid: &[f64]) -> Vec<(f64, f64, f64)> {
     for &step in grid {
         let values: Vec<f64> = means.iter().filter_map(|m| at(m, step)).collect();
         if values.len() == means.len() {
-            let mean = values.iter().sum::<f64>() / values.len() as f64;
-            let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt();
+            let (mean, sd) = crate::eval::mean_std(&values);
             band.push((step, mean, sd));
         }
     }

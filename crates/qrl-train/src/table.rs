@@ -138,12 +138,6 @@ fn episodes(n: usize) -> String {
     }
 }
 
-fn mean_std(values: &[f64]) -> (f64, f64) {
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    (mean, (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt())
-}
-
 /// One line of the table: a game and preset over its seeds.
 struct Line {
     game: String,
@@ -258,12 +252,12 @@ pub fn run(args: TableArgs) -> Result<()> {
                 game: game.clone(),
                 preset: preset.clone(),
                 seeds: runs.len(),
-                final_mean: mean_std(&runs.iter().map(|r| r.final_mean).collect::<Vec<_>>()),
-                best_mean: mean_std(&runs.iter().map(|r| r.best_mean).collect::<Vec<_>>()),
+                final_mean: crate::eval::mean_std(&runs.iter().map(|r| r.final_mean).collect::<Vec<_>>()),
+                best_mean: crate::eval::mean_std(&runs.iter().map(|r| r.best_mean).collect::<Vec<_>>()),
                 learned_at,
                 steps: runs.iter().map(|r| r.steps).min().unwrap_or(0),
                 eval: args.eval.map(|_| Evaluated {
-                    mean: if evaluated.is_empty() { (f64::NAN, f64::NAN) } else { mean_std(&evaluated) },
+                    mean: if evaluated.is_empty() { (f64::NAN, f64::NAN) } else { crate::eval::mean_std(&evaluated) },
                     runs: evaluated.len(),
                     learned: evaluated.iter().filter(|&&mean| mean >= threshold).count(),
                 }),
