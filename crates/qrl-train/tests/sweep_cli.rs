@@ -348,6 +348,23 @@ fn a_run_being_trained_shows_its_last_logged_step_and_speed() {
     assert_eq!(state(&run).unwrap(), RunState::Training { step: 2000, steps_per_s: Some(61.4) });
 }
 
+/// `train sweep FILE --out OUT --local 1`, started, its stderr to `stderr`.
+#[cfg(unix)]
+fn local_sweep(file: &std::path::Path, out: &std::path::Path, stderr: std::process::Stdio) -> std::process::Child {
+    std::process::Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--local", "1"])
+        .stderr(stderr)
+        .spawn()
+        .unwrap()
+}
+
+/// Sends `signal` to `pid`: a process this test started, or a child of one, not yet waited for.
+#[cfg(unix)]
+fn signal(pid: u32, signal: libc::c_int) {
+    // SAFETY: kill() touches no memory of ours, and a pid not yet waited for names no other process.
+    unsafe { libc::kill(pid as libc::pid_t, signal) };
+}
+
 /// A local sweep of two long runs, one at a time, its first run trained past step 750 (past the
 /// periodic checkpoint at 600), `keys` added to its config: the sweep and the two runs' folders.
 #[cfg(unix)]
@@ -356,11 +373,7 @@ fn a_sweep_training_its_first_run(dir: &std::path::Path, keys: &str) -> (std::pr
     let config = small_run().replace("total_steps = 1500", "total_steps = 1000000") + keys;
     fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [5, 6]\n[config]\n{config}")).unwrap();
     let out = dir.join("out");
-    let mut sweep = std::process::Command::new(env!("CARGO_BIN_EXE_train"))
-        .args(["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--local", "1"])
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut sweep = local_sweep(&file, &out, std::process::Stdio::piped());
     let first = out.join("pong-q-baseline-seed5");
     // latent.csv's third row is written at step 750.
     let latent_rows = || fs::read_to_string(first.join("latent.csv")).map_or(0, |t| t.lines().count().saturating_sub(1));
@@ -383,8 +396,7 @@ fn ended(mut sweep: std::process::Child, must_not_start: &std::path::Path) -> (O
         if must_not_start.join(qrl_train::config::RUN_CONFIG_FILE).exists() {
             #[cfg(target_os = "linux")]
             for trainer in children_of(sweep.id()) {
-                // SAFETY: kill() on a child of the sweep, which has not waited for it.
-                unsafe { libc::kill(trainer as libc::pid_t, libc::SIGKILL) };
+                signal(trainer, libc::SIGKILL);
             }
             sweep.kill().unwrap();
             panic!("{} started after the stop", must_not_start.display());
@@ -414,8 +426,7 @@ fn stopped_at(run: &std::path::Path) -> u64 {
 fn ctrl_c_stops_a_local_sweep_at_its_runs_checkpoints_and_starts_no_other() {
     let dir = tempfile::tempdir().unwrap();
     let (sweep, first, second) = a_sweep_training_its_first_run(dir.path(), "");
-    // SAFETY: kill() on the pid of a child this test has not yet waited for.
-    unsafe { libc::kill(sweep.id() as libc::pid_t, libc::SIGINT) };
+    signal(sweep.id(), libc::SIGINT);
     let (code, stderr) = ended(sweep, &second);
     assert_eq!(code, Some(130), "{stderr}");
     assert!(stderr.contains("interrupted (pong-q-baseline-seed5 stopped with a checkpoint of its step)"), "{stderr}");
@@ -446,8 +457,7 @@ fn a_run_stopped_on_its_own_starts_no_other_run_of_the_sweep() {
     let (sweep, first, second) = a_sweep_training_its_first_run(dir.path(), "");
     let trainers = children_of(sweep.id());
     assert_eq!(trainers.len(), 1, "one run at a time: {trainers:?}");
-    // SAFETY: kill() on the sweep's running child, which the sweep has not waited for.
-    unsafe { libc::kill(trainers[0] as libc::pid_t, libc::SIGTERM) };
+    signal(trainers[0], libc::SIGTERM);
     let (code, stderr) = ended(sweep, &second);
     assert_eq!(code, Some(143), "{stderr}");
     assert_eq!(state(&first).unwrap(), RunState::Stopped { step: stopped_at(&first) });
@@ -461,8 +471,7 @@ fn a_run_stopped_on_its_own_starts_no_other_run_of_the_sweep() {
 fn a_run_its_dead_conv_stack_ended_is_done_and_the_sweep_goes_on() {
     let dir = tempfile::tempdir().unwrap();
     let (sweep, first, second) = a_sweep_training_its_first_run(dir.path(), "stop_dead_after = 300\n");
-    // SAFETY: kill() on the pid of a child this test has not yet waited for.
-    unsafe { libc::kill(sweep.id() as libc::pid_t, libc::SIGINT) };
+    signal(sweep.id(), libc::SIGINT);
     let (code, stderr) = ended(sweep, &second);
     assert_eq!(code, Some(130), "{stderr}");
     let stopped = stopped_at(&first);
@@ -470,19 +479,14 @@ fn a_run_its_dead_conv_stack_ended_is_done_and_the_sweep_goes_on() {
 
     let file = dir.path().join("long.toml");
     let out = dir.path().join("out");
-    let mut again = std::process::Command::new(env!("CARGO_BIN_EXE_train"))
-        .args(["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--local", "1"])
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut again = local_sweep(&file, &out, std::process::Stdio::null());
     // Stopped once its second run logs a row, so that the trainer catches the signal.
     let logged = || fs::read_to_string(second.join("train.csv")).map_or(0, |t| t.lines().count()) >= 2;
     while !logged() {
         assert!(again.try_wait().unwrap().is_none(), "the sweep ended before its second run");
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
-    // SAFETY: as above, for the second sweep.
-    unsafe { libc::kill(again.id() as libc::pid_t, libc::SIGINT) };
+    signal(again.id(), libc::SIGINT);
     assert_eq!(again.wait().unwrap().code(), Some(130));
 
     let RunState::StackDied { step, since } = state(&first).unwrap() else { panic!("{:?}", state(&first)) };
