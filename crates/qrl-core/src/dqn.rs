@@ -9,10 +9,13 @@
 //! then Adam on the online network. The target network is a copy refreshed every
 //! `target_update` environment steps by the caller. No double DQN, no gradient clipping.
 
-use crate::model::{ModelConfig, ModelError, QNetwork};
+use crate::model::{check_observations, ModelConfig, ModelError, QNetwork};
+use crate::observation::OBS_LEN;
 use crate::optim::{Adam, AdamConfig, LearningRates, GROUPS};
 use documented::DocumentedFields;
 use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use xxhash_rust::xxh3::xxh3_128;
 
 /// The DQN's hyperparameters with the paper's defaults (docs/paper.md). This is the one place
 /// they are written: the trainer's config keys, flags and help come from these fields and their
@@ -180,17 +183,15 @@ impl Batch {
     }
 }
 
-/// TD targets y_b = reward_scale * r_b + gamma * (1 - done_b) * max_a Q_next[b, a].
-pub fn td_targets(q_next: &[f32], actions: usize, rewards: &[f32], dones: &[bool], gamma: f32, reward_scale: f32) -> Vec<f32> {
-    q_next
-        .chunks_exact(actions)
-        .zip(rewards)
-        .zip(dones)
-        .map(|((q, &r), &done)| {
-            let best = q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            reward_scale * r + if done { 0.0 } else { gamma * best }
-        })
-        .collect()
+/// max_a of one row of Q-values.
+fn max_q(row: &[f32]) -> f32 {
+    row.iter().copied().fold(f32::NEG_INFINITY, f32::max)
+}
+
+/// TD targets y_b = reward_scale * r_b + gamma * (1 - done_b) * best_next_b, where best_next_b is
+/// max_a Q_target(s'_b, a).
+pub fn td_targets(best_next: &[f32], rewards: &[f32], dones: &[bool], gamma: f32, reward_scale: f32) -> Vec<f32> {
+    best_next.iter().zip(rewards).zip(dones).map(|((&best, &r), &done)| reward_scale * r + if done { 0.0 } else { gamma * best }).collect()
 }
 
 /// Mean squared TD error over the batch, and its gradient with respect to every Q-value
@@ -239,23 +240,42 @@ pub struct UpdateStats {
     /// the Q-values no longer depend on the screen and no gradient reaches the conv layers or
     /// `pre`'s weights: the dead-ReLU state in which our `c-baseline` runs stayed at -21.
     pub active_features: f64,
+    /// The next observations the target network evaluated; the others' values were known from
+    /// earlier minibatches of this target period.
+    pub target_rows: usize,
 }
+
+/// The most next observations a [`Learner`] keeps the target's value of. At the paper's settings a
+/// target period evaluates some 73,000 distinct ones; a much longer period starts over at this size.
+const BOOTSTRAP_CACHE_LIMIT: usize = 1 << 18;
 
 /// The online network, its target copy and the optimiser.
 #[derive(Debug, Clone)]
 pub struct Learner {
     pub online: QNetwork,
-    pub target: QNetwork,
+    target: QNetwork,
     pub adam: Adam,
     pub config: UpdateConfig,
-    q_next: Vec<f32>,
+    /// max_a Q_target(s', a) of every next observation the target network has evaluated since it
+    /// last changed, by the XXH3-128 hash of the observation's bytes. Uniform replay draws a
+    /// transition more than once per target period (at the paper's settings 128,000 draws from
+    /// 100,000 transitions, of which some 43% are repeats), and a row's Q-values do not depend on
+    /// the rest of its batch (tests/learning.rs), so each is computed once a period, to the same
+    /// bits. Empty while the target draws shots, as its values then differ from draw to draw.
+    bootstrap_cache: HashMap<u128, f32>,
+    /// This minibatch's max_a Q_target(s', a), sample by sample.
+    best_next: Vec<f32>,
+    /// The samples whose next observation the cache lacks (their place and hash), and those
+    /// observations side by side, for one forward pass of the target network.
+    misses: Vec<(usize, u128)>,
+    miss_observations: Vec<u8>,
 }
 
 impl Learner {
     pub fn new(online: QNetwork, config: UpdateConfig) -> Self {
         let adam = Adam::new(&online.params(), config.learning_rates.clone(), config.adam.clone());
         let target = online.clone();
-        Self { online, target, adam, config, q_next: Vec::new() }
+        Self { online, target, adam, config, bootstrap_cache: HashMap::new(), best_next: Vec::new(), misses: Vec::new(), miss_observations: Vec::new() }
     }
 
     pub fn from_config(model: ModelConfig, seed: u64, config: UpdateConfig) -> Result<Self, ModelError> {
@@ -264,7 +284,56 @@ impl Learner {
 
     /// Hard copy of the online weights into the target network.
     pub fn sync_target(&mut self) {
+        self.bootstrap_cache.clear();
         self.target.copy_weights_from(&self.online);
+    }
+
+    pub fn target(&self) -> &QNetwork {
+        &self.target
+    }
+
+    /// The target network, to change: the values known of it are forgotten.
+    pub fn target_mut(&mut self) -> &mut QNetwork {
+        self.bootstrap_cache.clear();
+        &mut self.target
+    }
+
+    /// Writes max_a Q_target(s'_b, a) of every sample into `best_next`, from the cache where it
+    /// has the next observation and from one forward pass of the target network over the rest;
+    /// the number of rows that pass evaluated.
+    fn evaluate_next(&mut self, batch: &Batch) -> Result<usize, ModelError> {
+        let size = batch.len();
+        check_observations(&batch.next_observations, size)?;
+        let remember = !self.target.draws_shots();
+        if !remember || self.bootstrap_cache.len() > BOOTSTRAP_CACHE_LIMIT {
+            self.bootstrap_cache.clear();
+        }
+        self.best_next.clear();
+        self.misses.clear();
+        self.miss_observations.clear();
+        for (b, observation) in batch.next_observations.chunks_exact(OBS_LEN).enumerate() {
+            let key = xxh3_128(observation);
+            match self.bootstrap_cache.get(&key) {
+                Some(&best) => self.best_next.push(best),
+                None => {
+                    self.best_next.push(f32::NAN);
+                    self.misses.push((b, key));
+                    self.miss_observations.extend_from_slice(observation);
+                }
+            }
+        }
+        if self.misses.is_empty() {
+            return Ok(0);
+        }
+        let actions = self.target.config().actions;
+        let q = self.target.forward(&self.miss_observations, self.misses.len())?;
+        for (&(b, key), row) in self.misses.iter().zip(q.chunks_exact(actions)) {
+            self.best_next[b] = max_q(row);
+            if remember {
+                self.bootstrap_cache.insert(key, self.best_next[b]);
+            }
+        }
+        Ok(self.misses.len())
     }
 
     /// Floating-point operations of the matrix products of one update on `batch` samples: the
@@ -280,14 +349,11 @@ impl Learner {
     pub fn update(&mut self, batch: &Batch) -> Result<UpdateStats, TrainError> {
         let size = batch.len();
         let actions = self.online.config().actions;
-        self.q_next.clear();
-        self.q_next.extend_from_slice(self.target.forward(&batch.next_observations, size)?);
-        let targets =
-            td_targets(&self.q_next, actions, &batch.rewards, &batch.dones, self.config.gamma as f32, self.config.reward_scale as f32);
+        let target_rows = self.evaluate_next(batch)?;
+        let targets = td_targets(&self.best_next, &batch.rewards, &batch.dones, self.config.gamma as f32, self.config.reward_scale as f32);
         self.online.zero_grad();
         let q = self.online.forward(&batch.observations, size)?;
-        let mean_max_q =
-            q.chunks_exact(actions).map(|row| row.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64).sum::<f64>() / size as f64;
+        let mean_max_q = q.chunks_exact(actions).map(|row| max_q(row) as f64).sum::<f64>() / size as f64;
         let (loss, grad) = td_loss(q, actions, &batch.actions, &targets);
         let features = self.online.features();
         let active_features = features.iter().filter(|&&v| v > 0.0).count() as f64 / features.len() as f64;
@@ -302,7 +368,7 @@ impl Learner {
                 return Err(TrainError::NonFiniteWeight { update, name: p.name.clone(), index, value: p.value[index] });
             }
         }
-        Ok(UpdateStats { loss, mean_max_q, active_features })
+        Ok(UpdateStats { loss, mean_max_q, active_features, target_rows })
     }
 }
 
@@ -341,8 +407,10 @@ mod tests {
     #[test]
     fn td_targets_and_loss_by_hand() {
         // y = 10 r + 0.5 max Q', and no bootstrap after the terminal step.
-        let q_next = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
-        let targets = td_targets(&q_next, 3, &[1.0, -1.0], &[false, true], 0.5, 10.0);
+        let q_next = [1.0, 3.0, 2.0, 4.0, 6.0, 5.0];
+        let best_next: Vec<f32> = q_next.chunks_exact(3).map(max_q).collect();
+        assert_eq!(best_next, [3.0, 6.0]);
+        let targets = td_targets(&best_next, &[1.0, -1.0], &[false, true], 0.5, 10.0);
         assert_eq!(targets, [11.5, -10.0]);
         // errors: Q(s0, 2) - 11.5 = -9.5, Q(s1, 0) + 10 = 13; loss (90.25 + 169) / 2.
         let q = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0];

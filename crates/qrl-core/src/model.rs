@@ -178,7 +178,7 @@ impl Head {
     }
 }
 
-fn check_observations(observations: &[u8], batch: usize) -> Result<(), ModelError> {
+pub(crate) fn check_observations(observations: &[u8], batch: usize) -> Result<(), ModelError> {
     if observations.len() == batch * OBS_LEN {
         Ok(())
     } else {
@@ -433,6 +433,11 @@ impl QNetwork {
             Head::Hybrid { pqc, .. } => Some(pqc.shots_rng()),
             _ => None,
         }
+    }
+
+    /// Whether a forward pass draws shots, so that one observation can give other Q-values each time.
+    pub fn draws_shots(&self) -> bool {
+        matches!(&self.head, Head::Hybrid { pqc, .. } if pqc.measurement().shots.is_some())
     }
 
     /// Draws a hybrid model's shots from `rng` on (nothing to do for a model without a circuit).

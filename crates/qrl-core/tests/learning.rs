@@ -1,7 +1,8 @@
 //! The DQN update end to end on hand-made transitions whose right answer is known.
 
 use qrl_core::dqn::{Batch, Learner, TrainError, UpdateConfig};
-use qrl_core::model::ModelConfig;
+use qrl_core::model::{ModelConfig, QNetwork};
+use qrl_core::noise::{Measurement, Noise};
 use qrl_core::observation::OBS_LEN;
 use qrl_core::optim::{AdamConfig, LearningRates};
 use qrl_core::rng::Rng;
@@ -48,15 +49,15 @@ fn the_target_network_moves_only_when_synced() {
     let mut batch = terminal_batch(&[1.0, 0.0]);
     batch.dones = vec![false, false];
     let mut learner = Learner::from_config(ModelConfig::hybrid(4, 4, 3), 2, config(1e-3, 1.0)).unwrap();
-    let before: Vec<f32> = learner.target.forward(&batch.next_observations, 2).unwrap().to_vec();
+    let before: Vec<f32> = learner.target_mut().forward(&batch.next_observations, 2).unwrap().to_vec();
     for _ in 0..5 {
         learner.update(&batch).unwrap();
     }
-    assert_eq!(learner.target.forward(&batch.next_observations, 2).unwrap(), &before[..]);
+    assert_eq!(learner.target_mut().forward(&batch.next_observations, 2).unwrap(), &before[..]);
     let online: Vec<f32> = learner.online.forward(&batch.next_observations, 2).unwrap().to_vec();
     assert_ne!(online, before);
     learner.sync_target();
-    assert_eq!(learner.target.forward(&batch.next_observations, 2).unwrap(), &online[..]);
+    assert_eq!(learner.target_mut().forward(&batch.next_observations, 2).unwrap(), &online[..]);
 }
 
 #[test]
@@ -98,5 +99,86 @@ fn an_update_reports_the_share_of_live_conv_features_and_a_dead_stack_learns_not
     for (p, (name, value)) in dead.online.params().iter().zip(&before) {
         let frozen = name.starts_with("conv") || name == "pre.weight";
         assert_eq!(p.value == *value, frozen, "{name} should {}", if frozen { "get no gradient" } else { "still learn" });
+    }
+}
+
+/// `count` random observations side by side.
+fn observations(seed: u64, count: usize) -> Vec<u8> {
+    let mut rng = Rng::seed(seed);
+    (0..count * OBS_LEN).map(|_| rng.below(256) as u8).collect()
+}
+
+/// What the learner's cache of target values rests on: a row's Q-values are the same bits whatever
+/// else its batch holds, at any batch size and offset (the products' tails included).
+#[test]
+fn a_rows_q_values_do_not_depend_on_the_rest_of_its_batch() {
+    let noisy = Measurement { noise: Noise { depolarizing: 0.01, depolarizing_2q: 0.02, amplitude_damping: 0.003, readout: 0.01 }, shots: None };
+    let exact = Measurement::default();
+    for (model, measurement) in [
+        (ModelConfig::hybrid(4, 4, 6), exact),
+        (ModelConfig::hybrid(4, 4, 6), noisy),
+        (ModelConfig::classical(4, 4, 6), exact),
+        (ModelConfig::mnih(6), exact),
+    ] {
+        let mut network = QNetwork::new(model.clone(), 3).unwrap();
+        network.set_measurement(measurement, 0).unwrap();
+        let batch = 64;
+        let all = observations(9, batch);
+        let whole = network.forward(&all, batch).unwrap().to_vec();
+        for (start, len) in [(0, 1), (63, 1), (3, 37), (5, 59), (10, 17), (0, 63)] {
+            let part = network.forward(&all[start * OBS_LEN..(start + len) * OBS_LEN], len).unwrap();
+            assert!(part == &whole[start * 6..(start + len) * 6], "{:?}: rows {start}..{}", model.kind, start + len);
+        }
+    }
+}
+
+/// A minibatch of `picks` from a pool of next observations, none of them terminal.
+fn batch_from(pool: &[u8], picks: &[usize]) -> Batch {
+    Batch {
+        observations: observations(picks.iter().sum::<usize>() as u64, picks.len()),
+        next_observations: picks.iter().flat_map(|&i| pool[i * OBS_LEN..(i + 1) * OBS_LEN].iter().copied()).collect(),
+        actions: picks.iter().map(|&i| i % 3).collect(),
+        rewards: picks.iter().map(|&i| i as f32 * 0.1 - 0.2).collect(),
+        dones: vec![false; picks.len()],
+    }
+}
+
+#[test]
+fn the_target_evaluates_a_next_observation_once_per_target_period_and_learns_the_same_bits() {
+    let pool = observations(11, 6);
+    // (next observations drawn, whether the target is synced before the update, rows to evaluate)
+    let updates: [(&[usize], bool, usize); 6] = [
+        (&[0, 1, 2, 0], false, 4), // a repeat within one minibatch is evaluated with it
+        (&[1, 3, 2, 4], false, 2),
+        (&[4, 0, 1, 3], false, 0),
+        (&[0, 1, 5, 2], true, 4), // a new target: every value anew
+        (&[5, 2, 1, 0], false, 0),
+        (&[3, 3, 4, 1], false, 3),
+    ];
+    let mut cached = Learner::from_config(ModelConfig::hybrid(4, 4, 3), 6, config(1e-2, 1.0)).unwrap();
+    let mut uncached = cached.clone();
+    for (i, &(picks, sync, rows)) in updates.iter().enumerate() {
+        let batch = batch_from(&pool, picks);
+        if sync {
+            cached.sync_target();
+            uncached.sync_target();
+        }
+        uncached.target_mut(); // forgets every value it knew
+        let (with, without) = (cached.update(&batch).unwrap(), uncached.update(&batch).unwrap());
+        assert_eq!((with.target_rows, without.target_rows), (rows, 4), "update {i}");
+        assert_eq!(with.loss, without.loss, "update {i}");
+    }
+    for (a, b) in cached.online.params().iter().zip(uncached.online.params()) {
+        assert!(a.value == b.value, "{} differs", a.name);
+    }
+}
+
+#[test]
+fn a_target_that_draws_shots_evaluates_every_next_observation_every_time() {
+    let pool = observations(12, 2);
+    let mut learner = Learner::from_config(ModelConfig::hybrid(4, 4, 3), 7, config(1e-3, 1.0)).unwrap();
+    learner.target_mut().set_measurement(Measurement { noise: Noise::default(), shots: Some(100) }, 1).unwrap();
+    for _ in 0..3 {
+        assert_eq!(learner.update(&batch_from(&pool, &[0, 1, 0])).unwrap().target_rows, 3);
     }
 }

@@ -213,7 +213,10 @@ fn bench_model() -> Result<()> {
         // Mnih et al.'s batch and the paper's.
         for size in [32, dqn.batch_size] {
             let batch = random_batch(&mut rng, size);
+            // Each update as the first of a target period, its next observations all new to the
+            // target: the whole of `update_flops`.
             let ms = median_ms(|| {
+                learner.target_mut();
                 learner.update(&batch).unwrap();
             });
             let gflop = learner.update_flops(size) as f64 / 1e9;
@@ -295,15 +298,21 @@ fn bench_env() -> Result<()> {
         let rate = steps as f64 / start.elapsed().as_secs_f64();
         println!("{}", json!({"name": "env_step", "game": game.name(), "steps_per_s": rate.round()}));
     }
-    // The real loop, timed after a warm-up that fills the replay memory.
+    // The real loop, timed after a warm-up that fills a tenth of the paper's replay memory, its
+    // target refreshed as often per stored transition as the paper's (8,000 steps: 128,000 draws
+    // from 100,000 transitions), so that as many draws find their next observation's value known.
     let dir = tempfile::tempdir()?;
     let mut config = crate::config::resolve(Some(Game::Pong), Some("q-baseline"), None, &toml::Table::new())?;
-    (config.dqn.warmup_steps, config.dqn.replay_capacity, config.checkpoint_every, config.total_steps) = (2_000, 10_000, 1_000_000, 2_000);
+    let paper = config.dqn.clone();
+    let capacity = paper.replay_capacity / 10;
+    let target_update = paper.target_update * capacity as u64 / paper.replay_capacity as u64;
+    (config.dqn.warmup_steps, config.dqn.replay_capacity, config.dqn.target_update) = (capacity as u64, capacity, target_update);
+    (config.checkpoint_every, config.total_steps) = (1_000_000, capacity as u64);
     let (batch, train_every) = (config.dqn.batch_size, config.dqn.train_every);
     let mut run = crate::run::Run::open(config, dir.path(), crate::run::Start::New)?;
     run.train(false)?;
     let steps = 1_200;
-    run.extend_to(2_000 + steps);
+    run.extend_to(capacity as u64 + steps);
     let start = Instant::now();
     run.train(false)?;
     let rate = steps as f64 / start.elapsed().as_secs_f64();

@@ -101,7 +101,7 @@ impl Run {
         let mut learner = Learner::from_config(config.model_config(), seed, config.update_config())?;
         // Each network draws its own shots.
         learner.online.set_measurement(config.measurement(), seed)?;
-        learner.target.set_measurement(config.measurement(), seed.wrapping_add(1))?;
+        learner.target_mut().set_measurement(config.measurement(), seed.wrapping_add(1))?;
         let replay = ReplayMemory::new(config.dqn.replay_capacity, FRAME_LEN);
         let mut run = Self {
             stack: FrameStack::new(&[0; FRAME_LEN]),
@@ -430,12 +430,12 @@ impl Run {
             adam_step: self.learner.adam.step,
             adam_m: self.learner.adam.m.clone(),
             adam_v: self.learner.adam.v.clone(),
-            target: self.learner.target.params().iter().map(|p| p.value.clone()).collect(),
+            target: self.learner.target().params().iter().map(|p| p.value.clone()).collect(),
             env: self.env.save_state(),
             stack: self.stack.clone(),
             replay_saved: self.config.save_replay,
             shots: self.config.measurement().shots.and_then(|_| {
-                let (online, target) = (self.learner.online.shots_rng()?, self.learner.target.shots_rng()?);
+                let (online, target) = (self.learner.online.shots_rng()?, self.learner.target().shots_rng()?);
                 Some(ShotsRngs { online: online.clone(), target: target.clone() })
             }),
         };
@@ -462,12 +462,12 @@ impl Run {
         self.install_online(online)?;
         if let Some(shots) = state.shots {
             self.learner.online.set_shots_rng(shots.online);
-            self.learner.target.set_shots_rng(shots.target);
+            self.learner.target_mut().set_shots_rng(shots.target);
         }
         self.learner.adam.step = state.adam_step;
         self.learner.adam.m = state.adam_m;
         self.learner.adam.v = state.adam_v;
-        for (p, values) in self.learner.target.params_mut().into_iter().zip(state.target) {
+        for (p, values) in self.learner.target_mut().params_mut().into_iter().zip(state.target) {
             p.value = values;
         }
         self.env.restore_state(&state.env)?;
