@@ -275,7 +275,16 @@ impl Learner {
     pub fn new(online: QNetwork, config: UpdateConfig) -> Self {
         let adam = Adam::new(&online.params(), config.learning_rates.clone(), config.adam.clone());
         let target = online.clone();
-        Self { online, target, adam, config, bootstrap_cache: HashMap::new(), best_next: Vec::new(), misses: Vec::new(), miss_observations: Vec::new() }
+        Self {
+            online,
+            target,
+            adam,
+            config,
+            bootstrap_cache: HashMap::new(),
+            best_next: Vec::new(),
+            misses: Vec::new(),
+            miss_observations: Vec::new(),
+        }
     }
 
     pub fn from_config(model: ModelConfig, seed: u64, config: UpdateConfig) -> Result<Self, ModelError> {
@@ -305,7 +314,7 @@ impl Learner {
         let size = batch.len();
         check_observations(&batch.next_observations, size)?;
         let remember = !self.target.draws_shots();
-        if !remember || self.bootstrap_cache.len() > BOOTSTRAP_CACHE_LIMIT {
+        if self.bootstrap_cache.len() > BOOTSTRAP_CACHE_LIMIT {
             self.bootstrap_cache.clear();
         }
         self.best_next.clear();

@@ -112,7 +112,8 @@ fn observations(seed: u64, count: usize) -> Vec<u8> {
 /// else its batch holds, at any batch size and offset (the products' tails included).
 #[test]
 fn a_rows_q_values_do_not_depend_on_the_rest_of_its_batch() {
-    let noisy = Measurement { noise: Noise { depolarizing: 0.01, depolarizing_2q: 0.02, amplitude_damping: 0.003, readout: 0.01 }, shots: None };
+    let noisy =
+        Measurement { noise: Noise { depolarizing: 0.01, depolarizing_2q: 0.02, amplitude_damping: 0.003, readout: 0.01 }, shots: None };
     let exact = Measurement::default();
     for (model, measurement) in [
         (ModelConfig::hybrid(4, 4, 6), exact),
