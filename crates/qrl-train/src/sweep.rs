@@ -137,7 +137,8 @@ pub fn run(args: SweepArgs) -> Result<ExitCode> {
         for (run, _) in &runs {
             println!("{}/{}  ({} steps)", out.display(), run.name, run.total_steps);
         }
-        println!("{} runs, {steps} environment steps in all", runs.len());
+        let count = if runs.len() == 1 { "1 run".to_string() } else { format!("{} runs", runs.len()) };
+        println!("{count}, {steps} environment steps in all");
         match &args.bench {
             Some(path) => {
                 let per_second = training_speed(path)?;

@@ -50,6 +50,26 @@ fn the_papers_table_is_fourteen_settings_five_seeds_two_games_at_the_papers_budg
     }
 }
 
+/// Issue 37's sweeps: the paper's seeds (five; three classical) and budget, in the paper's game, each
+/// run checkpointed often enough to lose little of a session.
+#[test]
+fn the_reproduction_sweeps_train_their_seeds_to_the_papers_budget() {
+    let sweeps = [
+        (include_str!("../../../sweeps/reproduce-pong.toml"), "pong", "q-baseline", 5, 4_000_000),
+        (include_str!("../../../sweeps/reproduce-pong-classical.toml"), "pong", "c-baseline", 3, 4_000_000),
+        (include_str!("../../../sweeps/reproduce-breakout.toml"), "breakout", "q-baseline", 1, 10_000_000),
+    ];
+    for (text, game, preset, seeds, budget) in sweeps {
+        let runs = plan(text).unwrap();
+        let seen: Vec<u64> = runs.iter().map(|(_, config)| config.seed).collect();
+        assert_eq!(seen, (1..=seeds).collect::<Vec<u64>>(), "{game} {preset}");
+        for (run, config) in &runs {
+            assert_eq!((config.game.name(), config.preset.as_str(), run.total_steps), (game, preset, budget), "{}", run.name);
+            assert_eq!(config.checkpoint_every, 50_000, "{}", run.name);
+        }
+    }
+}
+
 #[test]
 fn a_bad_sweep_file_is_refused_naming_the_problem() {
     let base = "games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1]\n";
