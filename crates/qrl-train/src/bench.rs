@@ -39,7 +39,8 @@ enum BenchWhat {
     /// piece as a thread gets it), through `linalg::gemm` and through matrixmultiply alone
     Gemm,
     /// Environment steps per second: the emulator with the paper's wrapper alone, and the whole
-    /// training loop of q-baseline after its warm-up (learning every 4 steps, batch 64)
+    /// training loop of q-baseline after its warm-up (learning every 4 steps, batch 64; a tenth of
+    /// the paper's replay memory and target period)
     Env,
 }
 
@@ -318,7 +319,10 @@ fn bench_env() -> Result<()> {
     let rate = steps as f64 / start.elapsed().as_secs_f64();
     println!(
         "{}",
-        json!({"name": "train_loop", "model": "q-baseline", "batch": batch, "train_every": train_every, "steps_per_s": (rate * 10.0).round() / 10.0})
+        json!({
+            "name": "train_loop", "model": "q-baseline", "batch": batch, "train_every": train_every, "replay_capacity": capacity,
+            "target_update": target_update, "steps_per_s": (rate * 10.0).round() / 10.0,
+        })
     );
     Ok(())
 }
