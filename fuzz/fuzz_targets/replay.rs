@@ -3,7 +3,7 @@
 #![no_main]
 #![forbid(unsafe_code)]
 
-use qrl_core::dqn::{td_loss, td_targets, Batch};
+use qrl_core::dqn::{max_q, td_loss, td_targets, Batch};
 use qrl_core::replay::ReplayMemory;
 
 const ACTIONS: usize = 3;
@@ -19,7 +19,8 @@ libfuzzer_sys::fuzz_target!(|data: &[u8]| {
         observations.chunks(observations.len() / batch.len()).flat_map(|obs| (0..ACTIONS).map(move |a| obs[a % obs.len()] as f32 - a as f32)).collect()
     };
     let (q, q_next) = (q_of(&batch.observations), q_of(&batch.next_observations));
-    let targets = td_targets(&q_next, ACTIONS, &batch.rewards, &batch.dones, 0.99, 1.0);
+    let best_next: Vec<f32> = q_next.chunks_exact(ACTIONS).map(max_q).collect();
+    let targets = td_targets(&best_next, &batch.rewards, &batch.dones, 0.99, 1.0);
     let (loss, grad) = td_loss(&q, ACTIONS, &batch.actions, &targets);
     assert!(loss.is_finite(), "a loss of {loss} from a memory that passed its checks");
     for (b, row) in grad.chunks(ACTIONS).enumerate() {

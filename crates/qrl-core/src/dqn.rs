@@ -184,7 +184,7 @@ impl Batch {
 }
 
 /// max_a of one row of Q-values.
-fn max_q(row: &[f32]) -> f32 {
+pub fn max_q(row: &[f32]) -> f32 {
     row.iter().copied().fold(f32::NEG_INFINITY, f32::max)
 }
 
