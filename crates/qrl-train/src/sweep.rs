@@ -652,10 +652,15 @@ fn status(dir: &Path) -> Result<()> {
     for (index, run) in read_manifest(dir)?.into_iter().enumerate() {
         let folder = state(&dir.join(&run.name))?;
         tally.add(&folder, run.total_steps);
+        // Read while the run writes: a half-written last line shows no means rather than an error.
+        let returns = match crate::table::figures(&dir.join(&run.name)) {
+            Ok(Some(figures)) => format!("mean_10 {:.1}, best {:.1}", figures.final_mean, figures.best_mean),
+            _ => String::new(),
+        };
         let task = slurm.get(&index);
         if let Some(SlurmState { state, queued: true }) = task {
             if state != "RUNNING" {
-                println!("{:<40} {} in Slurm", run.name, state.to_lowercase());
+                println!("{:<40} {returns:<24} {} in Slurm", run.name, state.to_lowercase());
                 continue;
             }
         }
@@ -678,7 +683,7 @@ fn status(dir: &Path) -> Result<()> {
                 line.push_str(&format!(" (Slurm: {})", state.to_lowercase()));
             }
         }
-        println!("{:<40} {line}", run.name);
+        println!("{:<40} {returns:<24} {line}", run.name);
     }
     println!("{}", tally.summary());
     Ok(())

@@ -41,12 +41,12 @@ pub struct TableArgs {
 }
 
 /// One run's figures.
-struct RunFigures {
+pub(crate) struct RunFigures {
     game: Game,
     /// The preset, with the noise and shots where not exact ([`TrainConfig::setting`])
     preset: String,
-    final_mean: f64,
-    best_mean: f64,
+    pub(crate) final_mean: f64,
+    pub(crate) best_mean: f64,
     /// `(env_step, mean_10)` of each episode from the 10th on.
     course: Vec<(u64, f64)>,
     steps: u64,
@@ -69,7 +69,7 @@ pub fn run_folders(dir: &Path) -> Result<Vec<PathBuf>> {
 }
 
 /// A run's figures, or None when it has not logged 10 episodes yet.
-fn figures(dir: &Path) -> Result<Option<RunFigures>> {
+pub(crate) fn figures(dir: &Path) -> Result<Option<RunFigures>> {
     let config = TrainConfig::read_run(dir)?;
     let episodes = CsvFile::read(&dir.join("episodes.csv"))?;
     let (mean, step) = (episodes.column("mean_10")?, episodes.column("env_step")?);

@@ -287,6 +287,24 @@ fn status_says_why_slurm_ended_a_task_that_left_its_run_unfinished() {
 }
 
 #[test]
+fn status_gives_each_run_that_has_played_ten_episodes_its_last_and_best_10_episode_mean() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("sweep.toml");
+    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2, 3]\n[config]\n{}", small_run())).unwrap();
+    let out = dir.path().join("out");
+    let written = train(&["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--slurm", "--no-submit"]);
+    assert!(written.status.success(), "{}", String::from_utf8_lossy(&written.stderr));
+    fake_run(&out, "pong", "q-baseline", 1, &[-21.0, 19.0, 17.0]);
+    fake_run(&out, "pong", "q-baseline", 2, &[]); // nine episodes: no 10-episode mean yet
+    let status = train(&["sweep", "status", out.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&status.stdout);
+    let line = |run: &str| text.lines().find(|l| l.starts_with(run)).unwrap_or_else(|| panic!("no {run} in {text}")).to_string();
+    assert!(line("pong-q-baseline-seed1").contains(" mean_10 17.0, best 19.0 "), "{text}");
+    assert!(!line("pong-q-baseline-seed2").contains("mean_10"), "{text}");
+    assert!(line("pong-q-baseline-seed3").ends_with(" pending") && !line("pong-q-baseline-seed3").contains("mean_10"), "{text}");
+}
+
+#[test]
 fn the_table_evaluates_each_runs_newest_checkpoint_once_as_train_eval_does() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("breakout-c-baseline-seed1");
