@@ -592,6 +592,16 @@ fn slurm_states(dir: &Path) -> std::collections::HashMap<usize, SlurmState> {
     states
 }
 
+/// `20 min` or `41.2 h`.
+fn duration(seconds: f64) -> String {
+    let hours = seconds / 3600.0;
+    if hours < 1.0 {
+        format!("{:.0} min", hours * 60.0)
+    } else {
+        format!("{hours:.1} h")
+    }
+}
+
 /// The runs of a sweep counted by state, and the environment steps they have left.
 #[derive(Default)]
 struct Tally {
@@ -638,8 +648,7 @@ impl Tally {
             if self.steps_left >= 1_000_000 { format!("{:.1}M", self.steps_left as f64 / 1e6) } else { self.steps_left.to_string() }
         );
         if self.steps_left > 0 && self.steps_per_s > 0.0 {
-            let hours = self.steps_left as f64 / self.steps_per_s / 3600.0;
-            let time = if hours < 1.0 { format!("{:.0} min", hours * 60.0) } else { format!("{hours:.1} h") };
+            let time = duration(self.steps_left as f64 / self.steps_per_s);
             line += &format!(", about {time} at the {:.0} steps/s of the runs training now", self.steps_per_s);
         }
         line
@@ -667,7 +676,12 @@ fn status(dir: &Path) -> Result<()> {
         let mut line = match &folder {
             RunState::Pending => "pending".to_string(),
             RunState::Training { step, steps_per_s } => {
-                let speed = steps_per_s.map(|v| format!(", {v:.0} steps/s")).unwrap_or_default();
+                let left = run.total_steps.saturating_sub(*step) as f64;
+                let speed = match steps_per_s {
+                    Some(v) if *v > 0.0 => format!(", {v:.0} steps/s: about {} to go", duration(left / v)),
+                    Some(v) => format!(", {v:.0} steps/s"),
+                    None => String::new(),
+                };
                 format!("training at step {step} of {}{speed}", run.total_steps)
             }
             RunState::Stopped { step } => format!("stopped at step {step} of {}", run.total_steps),

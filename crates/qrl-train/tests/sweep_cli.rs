@@ -287,21 +287,31 @@ fn status_says_why_slurm_ended_a_task_that_left_its_run_unfinished() {
 }
 
 #[test]
-fn status_gives_each_run_that_has_played_ten_episodes_its_last_and_best_10_episode_mean() {
+fn status_gives_each_run_its_10_episode_means_and_a_training_one_its_time_to_go() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("sweep.toml");
-    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2, 3]\n[config]\n{}", small_run())).unwrap();
+    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2, 3, 4]\n[config]\n{}", small_run())).unwrap();
     let out = dir.path().join("out");
     let written = train(&["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--slurm", "--no-submit"]);
     assert!(written.status.success(), "{}", String::from_utf8_lossy(&written.stderr));
     fake_run(&out, "pong", "q-baseline", 1, &[-21.0, 19.0, 17.0]);
     fake_run(&out, "pong", "q-baseline", 2, &[]); // nine episodes: no 10-episode mean yet
+    fake_run(&out, "pong", "q-baseline", 4, &[-3.0]);
+    let training = out.join("pong-q-baseline-seed4");
+    fs::write(training.join("train.csv"), "env_step,updates,steps_per_s\n900,0,80.0\n1000,25,2.0\n").unwrap();
+    let _trainer = qrl_train::persist::lock_run_folder(&training).unwrap();
     let status = train(&["sweep", "status", out.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&status.stdout);
     let line = |run: &str| text.lines().find(|l| l.starts_with(run)).unwrap_or_else(|| panic!("no {run} in {text}")).to_string();
     assert!(line("pong-q-baseline-seed1").contains(" mean_10 17.0, best 19.0 "), "{text}");
     assert!(!line("pong-q-baseline-seed2").contains("mean_10"), "{text}");
     assert!(line("pong-q-baseline-seed3").ends_with(" pending") && !line("pong-q-baseline-seed3").contains("mean_10"), "{text}");
+    // 500 of its 1,500 steps left at 2 steps/s: 250 s.
+    let four = line("pong-q-baseline-seed4");
+    assert!(
+        four.contains(" mean_10 -3.0, best -3.0 ") && four.ends_with("training at step 1000 of 1500, 2 steps/s: about 4 min to go"),
+        "{text}"
+    );
 }
 
 #[test]
