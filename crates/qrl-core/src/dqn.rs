@@ -246,7 +246,7 @@ pub struct UpdateStats {
 }
 
 /// The most next observations a [`Learner`] keeps the target's value of. At the paper's settings a
-/// target period evaluates some 73,000 distinct ones; a much longer period starts over at this size.
+/// target period evaluates some 100,000 x (1 - e^-1.28) = 72,000 distinct ones; a much longer period starts over at this size.
 const BOOTSTRAP_CACHE_LIMIT: usize = 1 << 18;
 
 /// The online network, its target copy and the optimiser.
@@ -259,9 +259,10 @@ pub struct Learner {
     /// max_a Q_target(s', a) of every next observation the target network has evaluated since it
     /// last changed, by the XXH3-128 hash of the observation's bytes. Uniform replay draws a
     /// transition more than once per target period (at the paper's settings 128,000 draws from
-    /// 100,000 transitions, of which some 43% are repeats), and a row's Q-values do not depend on
-    /// the rest of its batch (tests/learning.rs), so each is computed once a period, to the same
-    /// bits. Empty while the target draws shots, as its values then differ from draw to draw.
+    /// 100,000 transitions, 1.28 each: 1 - (1 - e^-1.28) / 1.28, about 44%, are repeats), and a
+    /// row's Q-values do not depend on the rest of its batch (tests/learning.rs), so each is
+    /// computed once a period, to the same bits. Empty while the target draws shots, as its values
+    /// then differ from draw to draw.
     bootstrap_cache: HashMap<u128, f32>,
     /// This minibatch's max_a Q_target(s', a), sample by sample.
     best_next: Vec<f32>,
