@@ -246,7 +246,8 @@ pub struct UpdateStats {
 }
 
 /// The most next observations a [`Learner`] keeps the target's value of. At the paper's settings a
-/// target period evaluates some 100,000 x (1 - e^-1.28) = 72,000 distinct ones; a much longer period starts over at this size.
+/// target period evaluates some 100,000 x (1 - e^-1.28) = 72,000 distinct ones; a much longer
+/// period starts over at this size.
 const BOOTSTRAP_CACHE_LIMIT: usize = 1 << 18;
 
 /// The online network, its target copy and the optimiser.
