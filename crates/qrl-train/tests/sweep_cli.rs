@@ -261,14 +261,21 @@ fn fake_slurm(bin: &std::path::Path, squeue: &str, sacct: &str) {
     }
 }
 
+/// A Pong q-baseline sweep of small runs of `seeds` (e.g. "1, 2"), written for Slurm and not
+/// submitted, in `dir/out`: a manifest whose runs have not started.
+fn a_written_sweep(dir: &std::path::Path, seeds: &str) -> std::path::PathBuf {
+    let file = dir.join("sweep.toml");
+    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [{seeds}]\n[config]\n{}", small_run())).unwrap();
+    let out = dir.join("out");
+    let written = train(&["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--slurm", "--no-submit"]);
+    assert!(written.status.success(), "{}", String::from_utf8_lossy(&written.stderr));
+    out
+}
+
 #[test]
 fn status_says_why_slurm_ended_a_task_that_left_its_run_unfinished() {
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("sweep.toml");
-    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2, 3]\n[config]\n{}", small_run())).unwrap();
-    let out = dir.path().join("out");
-    let written = train(&["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--slurm", "--no-submit"]);
-    assert!(written.status.success(), "{}", String::from_utf8_lossy(&written.stderr));
+    let out = a_written_sweep(dir.path(), "1, 2, 3");
     fs::write(out.join("slurm-job"), "77\n").unwrap();
     // Task 0 hit its time limit after a requeue, task 1 finished, task 2 waits in the queue.
     let bin = dir.path().join("bin");
@@ -289,11 +296,7 @@ fn status_says_why_slurm_ended_a_task_that_left_its_run_unfinished() {
 #[test]
 fn status_gives_each_run_its_10_episode_means_and_a_training_one_its_time_to_go() {
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("sweep.toml");
-    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2, 3, 4]\n[config]\n{}", small_run())).unwrap();
-    let out = dir.path().join("out");
-    let written = train(&["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--slurm", "--no-submit"]);
-    assert!(written.status.success(), "{}", String::from_utf8_lossy(&written.stderr));
+    let out = a_written_sweep(dir.path(), "1, 2, 3, 4");
     fake_run(&out, "pong", "q-baseline", 1, &[-21.0, 19.0, 17.0]);
     fake_run(&out, "pong", "q-baseline", 2, &[]); // nine episodes: no 10-episode mean yet
     fake_run(&out, "pong", "q-baseline", 4, &[-3.0]);
