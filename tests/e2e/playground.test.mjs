@@ -352,8 +352,13 @@ test("a recording played under noise sets the noise panel to its setting", async
   await page.click("#panel-noise > summary");
   await page.click("#noise-off");
   await page.click("#panel-noise > summary");
+  const { header } = await nativeRecording("pong.qrlrec");
+  const steps = header.sections.find((s) => s.name === "action").shape[0];
   await page.selectOption("#game", "pong");
-  await page.waitForFunction(() => /^pong: .*recording of 3225 steps, episode/.test(document.getElementById("status").textContent));
+  await page.waitForFunction(
+    (steps) => new RegExp(`^pong: .*recording of ${steps} steps, episode`).test(document.getElementById("status").textContent),
+    steps,
+  );
 });
 
 test("at 1440x900 and 1920x1080 the screen, the Q-values, the qubits and the circuit are on one screen, replaying and live", async () => {
