@@ -257,6 +257,9 @@ pub fn merge(base: &mut Table, layer: Table) {
 /// The preset a run takes when neither `--preset` nor its config file names one.
 pub const DEFAULT_PRESET: &str = "q-baseline";
 
+/// Shorter names a flag also answers to, as (alias, key): `--steps` is `--total-steps`.
+pub const KEY_ALIASES: &[(&str, &str)] = &[("steps", "total_steps")];
+
 /// Builds a run's config: defaults, preset, optional TOML file, flag overrides (as TOML lines).
 /// The game and the preset come from their flags or else from the file (a run's own config.toml
 /// names both); where both name one they must agree.
@@ -325,8 +328,10 @@ fn from_table(table: &Table) -> Result<TrainConfig> {
 fn check_keys(table: &Table, known: &Table, prefix: &str) -> Result<()> {
     for (key, value) in table {
         let Some(expected) = known.get(key) else {
-            let nearest = known.keys().min_by_key(|k| strsim::levenshtein(k, key)).filter(|k| strsim::levenshtein(k, key) <= 2);
-            let hint = nearest.map(|k| format!("; did you mean `{prefix}{k}`?")).unwrap_or_default();
+            let alias = KEY_ALIASES.iter().find(|(alias, _)| prefix.is_empty() && alias == key).map(|(_, key)| *key);
+            let nearest =
+                known.keys().map(String::as_str).min_by_key(|k| strsim::levenshtein(k, key)).filter(|k| strsim::levenshtein(k, key) <= 2);
+            let hint = alias.or(nearest).map(|k| format!("; did you mean `{prefix}{k}`?")).unwrap_or_default();
             bail!("unknown key `{prefix}{key}`{hint} (`train --help` lists them all)");
         };
         let kind = match (expected, value) {

@@ -2,7 +2,7 @@
 //! `--lr-post 0.01` sets `lr.post`. The flags, their help and the defaults their help names are
 //! made from [`TrainConfig`], so a key added there is a flag here.
 
-use crate::config::{key_doc, keys, TrainConfig};
+use crate::config::{key_doc, keys, TrainConfig, KEY_ALIASES};
 use clap::{Arg, ArgAction, ArgMatches, Args, Command, FromArgMatches};
 use qrl_atari::Game;
 use toml::{Table, Value};
@@ -86,8 +86,8 @@ impl Args for Overrides {
             let doc = key_doc(&key).unwrap_or_else(|| panic!("the config key {key} has a doc comment"));
             let help = format!("{} [default: {}]", doc.split_whitespace().collect::<Vec<_>>().join(" "), default_text(&defaults));
             let mut arg = value_arg(Arg::new(key.clone()).long(flag_name(&key)).action(ArgAction::Set).help(help), &defaults[0].1);
-            if key == "total_steps" {
-                arg = arg.visible_alias("steps");
+            for (alias, _) in KEY_ALIASES.iter().filter(|(_, aliased)| *aliased == key) {
+                arg = arg.visible_alias(*alias);
             }
             command = command.arg(arg);
         }
