@@ -239,7 +239,15 @@ pub const PRESETS: &[(&str, &str)] = &[
 
 /// Parses `a.b = 1` lines into a nested table.
 fn layer_from_toml(text: &str, what: &str) -> Result<Table> {
-    text.parse::<Table>().with_context(|| format!("{what} is not valid TOML"))
+    text.parse::<Table>().map_err(|e| toml_error(text, &e)).with_context(|| format!("{what} is not valid TOML"))
+}
+
+/// A TOML parse error as one line that names the line of `text` it points into.
+pub fn toml_error(text: &str, error: &toml::de::Error) -> anyhow::Error {
+    match error.span() {
+        Some(span) => anyhow::anyhow!("line {}: {}", text[..span.start].matches('\n').count() + 1, error.message().trim()),
+        None => anyhow::anyhow!("{}", error.message().trim()),
+    }
 }
 
 /// Overrides `base` with every key of `layer`, descending into tables.

@@ -256,10 +256,7 @@ fn training_speed(path: &Path) -> Result<f64> {
 
 /// The sweep's runs with their resolved configs, every config checked before anything is written.
 pub fn plan(text: &str) -> Result<Vec<(SweepRun, TrainConfig)>> {
-    let sweep: SweepFile = toml::from_str(text).map_err(|e| match e.span() {
-        Some(span) => anyhow::anyhow!("line {}: {}", text[..span.start].matches('\n').count() + 1, e.message().trim()),
-        None => anyhow::anyhow!("{}", e.message().trim()),
-    })?;
+    let sweep: SweepFile = toml::from_str(text).map_err(|e| config::toml_error(text, &e))?;
     for (what, empty) in [("games", sweep.games.is_empty()), ("presets", sweep.presets.is_empty()), ("seeds", sweep.seeds.is_empty())] {
         if empty {
             bail!("`{what}` is empty: a sweep needs at least one");

@@ -247,7 +247,7 @@ fn bad_runs_exit_2_with_a_message() {
         ("total_steps = -1", "total_steps must be a whole number >= 0, got -1"),
         ("[lr]\npost = -1.0", "lr.post must be a number >= 0"),
         ("qubits = 0", "qubits must be between 1 and 12"),
-        ("this is not toml", "not valid TOML"),
+        ("total_steps = 10\nthis is not toml", "the config file is not valid TOML: line 2: "),
     ] {
         std::fs::write(&config, contents).unwrap();
         let out = train(&["--game", "pong", "--config", config.to_str().unwrap(), "--dry-run"]);
