@@ -24,3 +24,4 @@ pub mod state;
 pub mod sweep;
 pub mod table;
 pub mod tensorboard;
+pub mod threads;

@@ -4,7 +4,7 @@
 //!
 //! Every failure ends with one line on stderr that names the problem, and exit code 2.
 
-use qrl_train::{bench, circuit_cmd, config, eval, flags, interrupt, persist, plot, record, run, sweep, table};
+use qrl_train::{bench, circuit_cmd, config, eval, flags, interrupt, persist, plot, record, run, sweep, table, threads};
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -136,10 +136,11 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
     }
     let mut run = run::Run::open(config.clone(), &dir, start)?;
     let start = run.step();
+    let on = threads::count(qrl_core::parallel::threads());
     if start > 0 {
-        eprintln!("resuming {} at step {start} of {}", dir.display(), config.total_steps);
+        eprintln!("resuming {} at step {start} of {}, on {on}", dir.display(), config.total_steps);
     } else {
-        eprintln!("training {} {} (seed {}) into {}", config.game, config.preset, config.seed, dir.display());
+        eprintln!("training {} {} (seed {}) into {}, on {on}", config.game, config.preset, config.seed, dir.display());
     }
     interrupt::install();
     match run.train(!args.quiet)? {
@@ -193,10 +194,10 @@ fn main() -> ExitCode {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
     let cli = Cli::parse();
-    let result = match cli.command {
+    let result = threads::requested().and_then(|_| match cli.command {
         Some(command) => run_command(command),
         None => train(cli.train),
-    };
+    });
     match result {
         Ok(code) => code,
         Err(err) => {

@@ -56,8 +56,8 @@ pub struct SweepArgs {
     /// lines), for an estimate of the core-hours from its training loop's speed
     #[arg(long, requires = "dry_run", value_name = "FILE")]
     bench: Option<PathBuf>,
-    /// Run the runs here, N at a time, each with its share of the cores (QRL_THREADS); Ctrl-C stops each
-    /// with a checkpoint, and the same command goes on
+    /// Run the runs here, N at a time, each with its share of the cores (or with QRL_THREADS threads, when
+    /// set); Ctrl-C stops each with a checkpoint, and the same command goes on
     #[arg(long, value_name = "N", conflicts_with = "slurm")]
     local: Option<usize>,
     /// Write OUT/sweep.sbatch, one Slurm job array of a task per run, and submit it with sbatch
@@ -411,8 +411,9 @@ fn task(dir: &Path, run: &SweepRun) -> Result<Command> {
 /// by a signal sent to it alone also starts no further run.
 fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<ExitCode> {
     crate::interrupt::install();
+    // QRL_THREADS, when set, is each run's: two sweeps side by side on one machine can share it.
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let threads = (cores / parallel).max(1);
+    let threads = crate::threads::requested()?.unwrap_or((cores / parallel).max(1));
     let todo: Vec<&SweepRun> = runs.iter().filter(|run| state(&out.join(&run.name)).map_or(true, |s| !s.is_done())).collect();
     let bar = ProgressBar::new(runs.len() as u64);
     bar.set_style(ProgressStyle::with_template("runs {pos}/{len} done  {msg}").expect("a valid template"));

@@ -401,6 +401,44 @@ fn a_run_being_trained_shows_its_last_logged_step_and_speed() {
     assert_eq!(state(&run).unwrap(), RunState::Training { step: 2000, steps_per_s: Some(61.4) });
 }
 
+/// Each run of a local sweep works on its share of the cores, or on QRL_THREADS threads when that is
+/// set (two sweeps side by side share a machine so), and says which as it starts; a QRL_THREADS that
+/// is not a count is refused before anything is written.
+#[test]
+fn a_local_sweep_runs_on_its_share_of_the_cores_or_on_qrl_threads() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("two.toml");
+    let config = small_run().replace("total_steps = 1500", "total_steps = 400");
+    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2]\n[config]\n{config}")).unwrap();
+    let sweep = |out: &std::path::Path, threads: Option<&str>| {
+        let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_train"));
+        command.args(["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--local", "2"]);
+        match threads {
+            Some(value) => command.env("QRL_THREADS", value),
+            None => command.env_remove("QRL_THREADS"),
+        };
+        command.output().unwrap()
+    };
+    let cores = std::thread::available_parallelism().unwrap().get();
+    for (asked, expected) in [(None, (cores / 2).max(1)), (Some("1"), 1), (Some("3"), 3)] {
+        let out = dir.path().join(format!("out-{}", asked.unwrap_or("unset")));
+        let ran = sweep(&out, asked);
+        assert!(ran.status.success(), "{}", String::from_utf8_lossy(&ran.stderr));
+        for seed in [1, 2] {
+            let log = fs::read_to_string(out.join(format!("pong-q-baseline-seed{seed}/train.log"))).unwrap();
+            let first = log.lines().next().unwrap_or_default();
+            let on = format!(", on {}", qrl_train::threads::count(expected));
+            assert!(first.starts_with("training pong q-baseline") && first.ends_with(&on), "QRL_THREADS {asked:?}: {log}");
+        }
+    }
+    let out = dir.path().join("out-bad");
+    let refused = sweep(&out, Some("two"));
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("QRL_THREADS=\"two\" is not a thread count"), "{stderr}");
+    assert!(!out.exists(), "nothing is written");
+}
+
 /// `train sweep FILE --out OUT --local 1`, started, its stderr to `stderr`.
 #[cfg(unix)]
 fn local_sweep(file: &std::path::Path, out: &std::path::Path, stderr: std::process::Stdio) -> std::process::Child {
