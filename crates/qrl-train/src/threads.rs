@@ -10,7 +10,7 @@ pub const VARIABLE: &str = "QRL_THREADS";
 /// The thread count `QRL_THREADS` asks for, or None when it is not set.
 pub fn requested() -> Result<Option<usize>> {
     let Some(value) = std::env::var_os(VARIABLE) else { return Ok(None) };
-    match value.to_str().map(str::trim).and_then(|v| v.parse::<usize>().ok()) {
+    match value.to_str().and_then(|v| v.parse::<usize>().ok()) {
         Some(threads) if threads >= 1 => Ok(Some(threads)),
         _ => bail!("{VARIABLE}={value:?} is not a thread count: give a whole number of 1 or more, or unset it to use every core"),
     }
