@@ -6,16 +6,24 @@
 
 use std::sync::Mutex;
 
-/// How many threads work: `QRL_THREADS`, or one per core.
+/// The environment variable that sets how many threads work.
+pub const THREADS_VARIABLE: &str = "QRL_THREADS";
+
+/// The thread count [`THREADS_VARIABLE`] asks for: None when it is not set, its value when that is
+/// not a whole number of 1 or more (a command line refuses it; [`threads`] uses every core instead).
+pub fn requested_threads() -> Result<Option<usize>, std::ffi::OsString> {
+    let Some(value) = std::env::var_os(THREADS_VARIABLE) else { return Ok(None) };
+    match value.to_str().and_then(|v| v.parse::<usize>().ok()) {
+        Some(threads) if threads >= 1 => Ok(Some(threads)),
+        _ => Err(value),
+    }
+}
+
+/// How many threads work: as [`THREADS_VARIABLE`] asks, or one per core.
 pub fn threads() -> usize {
     static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
     *THREADS.get_or_init(|| {
-        std::env::var("QRL_THREADS")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .or_else(|| std::thread::available_parallelism().ok().map(|n| n.get()))
-            .unwrap_or(1)
-            .max(1)
+        requested_threads().ok().flatten().or_else(|| std::thread::available_parallelism().ok().map(|n| n.get())).unwrap_or(1)
     })
 }
 

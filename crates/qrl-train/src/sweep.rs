@@ -436,7 +436,11 @@ fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<ExitCode>
             let dir = out.join(&run.name);
             let log = open_log(&dir)?;
             let mut command = task(&dir, run)?;
-            command.env("QRL_THREADS", threads.to_string()).stdout(log.try_clone()?).stderr(log).stdin(Stdio::null());
+            command
+                .env(qrl_core::parallel::THREADS_VARIABLE, threads.to_string())
+                .stdout(log.try_clone()?)
+                .stderr(log)
+                .stdin(Stdio::null());
             #[cfg(unix)]
             std::os::unix::process::CommandExt::process_group(&mut command, 0);
             let child = command.spawn().with_context(|| format!("starting {}", run.name))?;
