@@ -404,6 +404,10 @@ fn task(dir: &Path, run: &SweepRun) -> Result<Command> {
 
 /// Runs every unfinished run here, `parallel` at a time, the cores split between them.
 ///
+/// A run another trainer holds (another sweep of the same folder, here or on a machine that shares
+/// it) is left to it and the next one taken, so two sweeps of one folder split its runs; each run is
+/// looked at again just before it starts, so a run taken meanwhile is not started twice.
+///
 /// Ctrl-C or SIGTERM stops the sweep as it stops `train`: each running run is passed the signal and
 /// stops with a checkpoint of its step, no run starts after it, and the same command continues the
 /// sweep. The runs sit in process groups of their own, so that a terminal's Ctrl-C reaches each of
@@ -420,7 +424,7 @@ fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<ExitCode>
     bar.set_position((runs.len() - todo.len()) as u64);
     let mut queue = todo.into_iter();
     let mut running: Vec<(String, std::process::Child)> = Vec::new();
-    let (mut failed, mut stopped) = (Vec::new(), Vec::new());
+    let (mut failed, mut stopped, mut held) = (Vec::new(), Vec::new(), Vec::new());
     // The signal that stopped the sweep, and whether it was the sweep's own, passed on to its runs.
     let (mut stop_signal, mut passed_on): (Option<i32>, bool) = (None, false);
     loop {
@@ -434,6 +438,10 @@ fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<ExitCode>
         while stop_signal.is_none() && running.len() < parallel {
             let Some(run) = queue.next() else { break };
             let dir = out.join(&run.name);
+            if let Ok(RunState::Training { .. }) = state(&dir) {
+                held.push(run.name.clone());
+                continue;
+            }
             let log = open_log(&dir)?;
             let mut command = task(&dir, run)?;
             command
@@ -483,6 +491,16 @@ fn run_local(out: &Path, runs: &[SweepRun], parallel: usize) -> Result<ExitCode>
         };
         eprintln!("interrupted{which}: the same command continues the sweep in {}", out.display());
         return Ok(ExitCode::from(crate::interrupt::exit_code(signal)));
+    }
+    if !held.is_empty() {
+        eprintln!(
+            "{} of {} runs done in {}; another trainer holds {}, left to it",
+            runs.len() - held.len(),
+            runs.len(),
+            out.display(),
+            held.join(", ")
+        );
+        return Ok(ExitCode::SUCCESS);
     }
     eprintln!("{} runs done in {}", runs.len(), out.display());
     Ok(ExitCode::SUCCESS)

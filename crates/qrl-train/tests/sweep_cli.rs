@@ -439,6 +439,29 @@ fn a_local_sweep_runs_on_its_share_of_the_cores_or_on_qrl_threads() {
     assert!(!out.exists(), "nothing is written");
 }
 
+/// Two sweeps of one folder split its runs: a local sweep leaves a run another trainer holds to it,
+/// trains the rest, and says which it left.
+#[test]
+fn a_local_sweep_leaves_a_run_another_trainer_holds_to_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("two.toml");
+    let config = small_run().replace("total_steps = 1500", "total_steps = 400");
+    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2]\n[config]\n{config}")).unwrap();
+    let out = dir.path().join("out");
+    let (file, out_arg) = (file.to_str().unwrap(), out.to_str().unwrap());
+    assert!(train(&["sweep", file, "--out", out_arg]).status.success());
+    let held = out.join("pong-q-baseline-seed1");
+    fs::copy(held.join("sweep-run.toml"), held.join(qrl_train::config::RUN_CONFIG_FILE)).unwrap();
+    let _other_trainer = qrl_train::persist::lock_run_folder(&held).unwrap();
+
+    let ran = train(&["sweep", file, "--out", out_arg, "--local", "2"]);
+    let stderr = String::from_utf8_lossy(&ran.stderr);
+    assert!(ran.status.success(), "{stderr}");
+    assert!(stderr.contains("1 of 2 runs done") && stderr.contains("another trainer holds pong-q-baseline-seed1"), "{stderr}");
+    assert_eq!(state(&out.join("pong-q-baseline-seed2")).unwrap(), RunState::Done);
+    assert!(!held.join("train.log").exists(), "the held run was not started");
+}
+
 /// `train sweep FILE --out OUT --local 1`, started, its stderr to `stderr`.
 #[cfg(unix)]
 fn local_sweep(file: &std::path::Path, out: &std::path::Path, stderr: std::process::Stdio) -> std::process::Child {
