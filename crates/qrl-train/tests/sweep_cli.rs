@@ -57,7 +57,7 @@ fn the_reproduction_sweeps_train_their_seeds_to_the_papers_budget() {
     let sweeps = [
         (include_str!("../../../sweeps/reproduce-pong.toml"), "pong", "q-baseline", 5, 4_000_000),
         (include_str!("../../../sweeps/reproduce-pong-classical.toml"), "pong", "c-baseline", 3, 4_000_000),
-        (include_str!("../../../sweeps/reproduce-breakout.toml"), "breakout", "q-baseline", 1, 10_000_000),
+        (include_str!("../../../sweeps/reproduce-breakout.toml"), "breakout", "q-baseline", 2, 10_000_000),
     ];
     for (text, game, preset, seeds, budget) in sweeps {
         let runs = plan(text).unwrap();
