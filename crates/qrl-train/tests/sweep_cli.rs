@@ -401,15 +401,21 @@ fn a_run_being_trained_shows_its_last_logged_step_and_speed() {
     assert_eq!(state(&run).unwrap(), RunState::Training { step: 2000, steps_per_s: Some(61.4) });
 }
 
+/// A sweep file in `dir` of two Pong `q-baseline` runs (seeds 1 and 2) of 400 steps each.
+fn two_short_runs(dir: &std::path::Path) -> std::path::PathBuf {
+    let file = dir.join("two.toml");
+    let config = small_run().replace("total_steps = 1500", "total_steps = 400");
+    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2]\n[config]\n{config}")).unwrap();
+    file
+}
+
 /// Each run of a local sweep works on its share of the cores, or on QRL_THREADS threads when that is
 /// set (two sweeps side by side share a machine so), and says which as it starts; a QRL_THREADS that
 /// is not a count is refused before anything is written.
 #[test]
 fn a_local_sweep_runs_on_its_share_of_the_cores_or_on_qrl_threads() {
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("two.toml");
-    let config = small_run().replace("total_steps = 1500", "total_steps = 400");
-    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2]\n[config]\n{config}")).unwrap();
+    let file = two_short_runs(dir.path());
     let sweep = |out: &std::path::Path, threads: Option<&str>| {
         let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_train"));
         command.args(["sweep", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--local", "2"]);
@@ -444,9 +450,7 @@ fn a_local_sweep_runs_on_its_share_of_the_cores_or_on_qrl_threads() {
 #[test]
 fn a_local_sweep_leaves_a_run_another_trainer_holds_to_it() {
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("two.toml");
-    let config = small_run().replace("total_steps = 1500", "total_steps = 400");
-    fs::write(&file, format!("games = [\"pong\"]\npresets = [\"q-baseline\"]\nseeds = [1, 2]\n[config]\n{config}")).unwrap();
+    let file = two_short_runs(dir.path());
     let out = dir.path().join("out");
     let (file, out_arg) = (file.to_str().unwrap(), out.to_str().unwrap());
     assert!(train(&["sweep", file, "--out", out_arg]).status.success());
