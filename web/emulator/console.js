@@ -7,7 +7,7 @@
 // 6502.ts 1.1.4 is used below its public API in five places, each pinned by the parity test:
 // its TIA's palette (replaced so that pixels are palette indices), its frame manager's VSYNC (to end
 // a frame where Stella's `update()` ends one), its HMOVE blank (Stella 3.4 keeps one strobed outside
-// the picture until the picture's first line, and blanks its x 0-7), its ball (see `ENABL_LEAD`)
+// the picture until the picture's first line, and blanks its x 0-7), its ball (see `PUSHED_ENABL_LEAD`)
 // and its RIOT's RAM array.
 import Board from "6502.ts/lib/machine/stella/Board";
 import Config from "6502.ts/lib/machine/stella/Config";
@@ -21,11 +21,13 @@ const FRAME_START = 33;
 // A frame is at most this many CPU ticks apart from the next VSYNC; past it the cartridge has
 // stopped producing frames.
 const MAX_TICKS_PER_FRAME = 228 * 400;
-// Stella 3.4 shows a change of the ball's enable bit this many pixels before 6502.ts does: Pong
-// writes ENABL mid-line (by PHP, at x 130-145), and ALE's ball starts or ends at the pixel where the
-// PHP's first cycle is; 6502.ts applies the write a colour clock after its third. Measured: 0 gives
-// 98.8% of Pong's screens exact, 7 gives 99.96%, 6 and 8 fewer; Breakout is exact at each.
-const ENABL_LEAD = 7;
+// Stella 3.4 shows a push's change of the ball's enable bit this many pixels before 6502.ts does:
+// Pong writes ENABL mid-line by PHP (through the stack page, which mirrors the TIA, at x 130-145),
+// and ALE's ball starts or ends at the pixel where the PHP's first cycle is; 6502.ts applies the
+// write a colour clock after its third. Measured: 0 gives 98.8% of Pong's screens exact, 7 gives
+// 99.96%, 6 and 8 fewer. A store is not early: Breakout ends its ball on line 195 by STA ENABL at
+// x 47 or 56, and ALE still shows the ball at x 41-44 there.
+const PUSHED_ENABL_LEAD = 7;
 // 6502.ts's faster CPU, which makes each instruction's bus accesses in one go on its cycles; Pong and
 // Breakout play the same on it as on the cycle-by-cycle one.
 const BATCHED_ACCESS_CPU = 1;
@@ -41,11 +43,26 @@ function paddlePosition(resistance) {
   return ((seconds / ((380 * 228) / (3 * CPU_HZ))) * (1e6 + 1800) - 1800) / 1e6;
 }
 
-// Repaints the `lead` pixels before the beam when the ball's enable bit changes, as if the change
-// had come then: each pixel the ball's counter covered keeps its colour with and without the ball.
-function showEnablEarlier(tia, lead) {
+// Repaints the `lead` pixels before the beam when a pushed ENABL changes the ball's enable bit, as
+// if the change had come then: each pixel the ball's counter covered keeps its colour with and
+// without the ball.
+function showPushedEnablEarlier(tia, lead) {
   const ball = tia._ball;
   const frames = tia._frameManager;
+  // The TIA applies ENABL a colour clock after the bus write, before the CPU's next access.
+  let pushed = false;
+  const write = tia.write.bind(tia);
+  tia.write = (address, value) => {
+    if ((address & 0x3f) === 0x1f) pushed = (address & 0x100) !== 0;
+    write(address, value);
+  };
+  let byPush = false;
+  const enabl = ball.enabl.bind(ball);
+  ball.enabl = (value) => {
+    byPush = pushed;
+    enabl(value);
+    byPush = false;
+  };
   const covered = new Uint8Array(WIDTH);
   const withBall = new Uint32Array(WIDTH);
   const withoutBall = new Uint32Array(WIDTH);
@@ -75,7 +92,7 @@ function showEnablEarlier(tia, lead) {
     const was = ball._enabled;
     updateEnabled();
     // hstate 1: the beam is in the visible part of a line, so the pixels before it are this line's.
-    if (ball._enabled === was || !frames.isRendering() || tia._hstate !== 1) return;
+    if (!byPush || ball._enabled === was || !frames.isRendering() || tia._hstate !== 1) return;
     const y = frames.getCurrentLine();
     const x = tia._hctr - 68 + tia._xDelta;
     // Pixels under an HMOVE's blank were not drawn on this line.
@@ -142,7 +159,7 @@ export class AtariConsole {
       }
       vsync = on;
     };
-    showEnablEarlier(tia, ENABL_LEAD);
+    showPushedEnablEarlier(tia, PUSHED_ENABL_LEAD);
     board.trap.addHandler(() => {});
     board.boot();
   }
