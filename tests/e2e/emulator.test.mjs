@@ -1,8 +1,8 @@
 // The page's live game against the native trainer's recordings: 6502.ts (web/pkg/atari-console.js)
 // under the wasm module's LiveGame (core's Atari environment with ALE's start sequence, paddles and
-// rules) replays each bundled recording's actions, and every emulator screen is compared with the
-// one ALE gave the trainer (both palette indices), and the model's Q-values on the live
-// observations with the recorded ones.
+// rules) replays each bundled recording's actions (and tests/data/emulator's), and every emulator
+// screen is compared with the one ALE gave the trainer (both palette indices), and the model's
+// Q-values on the live observations with the recorded ones.
 import assert from "node:assert/strict";
 import { readFileSync } from "node:fs";
 import { test } from "node:test";
@@ -14,10 +14,15 @@ const web = new URL("../../web/", import.meta.url);
 initSync({ module: readFileSync(new URL("pkg/qrl_wasm_bg.wasm", web)) });
 const rom = (game) => new Uint8Array(readFileSync(new URL(`roms/${game}.bin`, web)));
 
-// Plays the recording's actions live; returns per-screen and per-step comparisons.
-function replayLive(game) {
-  const replay = Replay.fromBytes(gunzipSync(readFileSync(new URL(`assets/${game}.qrlrec`, web))));
-  const model = Model.fromCheckpoint(readFileSync(new URL(`assets/${game}.safetensors`, web)));
+const shipped = (game) => ({
+  recording: new URL(`assets/${game}.qrlrec`, web),
+  model: Model.fromCheckpoint(readFileSync(new URL(`assets/${game}.safetensors`, web))),
+});
+
+// Plays the recording's actions live; returns per-screen comparisons, and per-step ones of the
+// model that made the recording when it is given.
+function replayLive(game, { recording, model }) {
+  const replay = Replay.fromBytes(gunzipSync(readFileSync(recording)));
   const live = new LiveGame(game, new AtariConsole(rom(game)));
   live.startRecording();
   live.reset();
@@ -31,7 +36,7 @@ function replayLive(game) {
     score = step.score;
     assert.equal(step.reward, recorded.reward, `${game} step ${t}: reward`);
     assert.equal(step.done, recorded.done, `${game} step ${t}: game over`);
-    if (t + 1 < replay.steps) {
+    if (model && t + 1 < replay.steps) {
       const q = model.forward(live.observation());
       const next = replay.recorded(t + 1).q;
       qErrors.push(Math.max(...q.map((v, a) => Math.abs(v - next[a]))));
@@ -53,17 +58,26 @@ const share = (count, total) => count / total;
 const argmax = (q) => q.reduce((best, v, a) => (v > q[best] ? a : best), 0);
 
 test("Breakout live matches ALE on every screen, and the model's Q-values on every step", () => {
-  const { screens, qErrors, score, recordedReturn } = replayLive("breakout");
+  const { screens, qErrors, score, recordedReturn } = replayLive("breakout", shipped("breakout"));
   assert.equal(screens.kept, screens.total, "as many screens as ALE gave");
   assert.equal(screens.exact, screens.total, `${screens.total - screens.exact} of ${screens.total} screens differ`);
   assert.equal(Math.max(...qErrors) < 1e-4, true, `largest Q-value difference ${Math.max(...qErrors)}`);
   assert.equal(score, recordedReturn);
 });
 
+// Breakout ends its ball on line 195 by a store to ENABL, a few pixels after the ball, where a
+// push's change would show early (console.js): the screens as ALE gave them must still show it.
+test("Breakout's ball stays on the screen up to a stored ENABL, as in ALE", () => {
+  const recording = new URL("../data/emulator/breakout-store-enabl.qrlrec", import.meta.url);
+  const { screens } = replayLive("breakout", { recording });
+  assert.equal(screens.kept, screens.total, "as many screens as ALE gave");
+  assert.equal(screens.exact, screens.total, `${screens.total - screens.exact} of ${screens.total} screens differ`);
+});
+
 // Pong writes the ball's enable bit mid-line, where Stella 3.4 shows it 7 pixels earlier than 6502.ts
 // (console.js repaints them); a few screens still differ by a ball's pixels.
 test("Pong live matches ALE on 99.9% of screens, the rest by a ball's 4 pixels, and the model's Q-values on 99% of steps", () => {
-  const { screens, qErrors, sameGreedy, score, recordedReturn } = replayLive("pong");
+  const { screens, qErrors, sameGreedy, score, recordedReturn } = replayLive("pong", shipped("pong"));
   const closeQ = qErrors.filter((e) => e < 1e-4).length;
   console.log(
     `pong: ${screens.exact} of ${screens.total} screens exact, worst ${screens.worst} pixels; Q within 1e-4 on ${closeQ} of ${qErrors.length} steps, the same greedy action on ${sameGreedy}`,
