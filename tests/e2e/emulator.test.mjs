@@ -54,13 +54,17 @@ function replayLive(game, { recording, model }) {
   return { screens, qErrors, sameGreedy, score, recordedReturn: replay.info.episodes.reduce((s, e) => s + e.return, 0) };
 }
 
+function assertEveryScreenExact(screens) {
+  assert.equal(screens.kept, screens.total, "as many screens as ALE gave");
+  assert.equal(screens.exact, screens.total, `${screens.total - screens.exact} of ${screens.total} screens differ`);
+}
+
 const share = (count, total) => count / total;
 const argmax = (q) => q.reduce((best, v, a) => (v > q[best] ? a : best), 0);
 
 test("Breakout live matches ALE on every screen, and the model's Q-values on every step", () => {
   const { screens, qErrors, score, recordedReturn } = replayLive("breakout", shipped("breakout"));
-  assert.equal(screens.kept, screens.total, "as many screens as ALE gave");
-  assert.equal(screens.exact, screens.total, `${screens.total - screens.exact} of ${screens.total} screens differ`);
+  assertEveryScreenExact(screens);
   assert.equal(Math.max(...qErrors) < 1e-4, true, `largest Q-value difference ${Math.max(...qErrors)}`);
   assert.equal(score, recordedReturn);
 });
@@ -70,8 +74,7 @@ test("Breakout live matches ALE on every screen, and the model's Q-values on eve
 test("Breakout's ball stays on the screen up to a stored ENABL, as in ALE", () => {
   const recording = new URL("../data/emulator/breakout-store-enabl.qrlrec", import.meta.url);
   const { screens } = replayLive("breakout", { recording });
-  assert.equal(screens.kept, screens.total, "as many screens as ALE gave");
-  assert.equal(screens.exact, screens.total, `${screens.total - screens.exact} of ${screens.total} screens differ`);
+  assertEveryScreenExact(screens);
 });
 
 // Pong writes the ball's enable bit mid-line, where Stella 3.4 shows it 7 pixels earlier than 6502.ts
